@@ -43,7 +43,32 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--num", type=int, required=True, help="number of scenes")
     p.add_argument("--size", type=_size, default=(512, 256), help="image size WxH")
     p.add_argument("--seed", type=int, default=0, help="random seed (deterministic)")
-    p.set_defaults(func=_not_implemented("synth"))
+    p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    p.add_argument(
+        "--test-fraction", type=float, default=0.2, help="fraction of scenes in splits/test.txt"
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_run_synth)
+
+
+def _run_synth(args: argparse.Namespace) -> int:
+    from reflectdepth.data.synth import write_dataset
+
+    if args.num <= 0:
+        raise UserError(f"--num must be positive, got {args.num}")
+    if not 0.0 <= args.test_fraction < 1.0:
+        raise UserError(f"--test-fraction must be in [0, 1), got {args.test_fraction}")
+    out = write_dataset(
+        args.out,
+        args.num,
+        size=args.size,
+        seed=args.seed,
+        workers=args.workers,
+        progress=not args.no_progress,
+        test_fraction=args.test_fraction,
+    )
+    print(f"wrote {args.num} scenes to {out}")
+    return 0
 
 
 def _add_stubs(sub: argparse._SubParsersAction) -> None:
