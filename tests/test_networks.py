@@ -215,7 +215,9 @@ def test_untrained_pose_is_near_the_level_unit_mirror(head):
     _level_check(out)
     torch.testing.assert_close(out["t"], torch.tensor([[0.0, -2.0, 0.0]] * 2), atol=0.05, rtol=0)
     torch.testing.assert_close(out["distance"], torch.ones(2), atol=0.05, rtol=0)
-    torch.testing.assert_close(out["normal"], torch.tensor([[0.0, 1.0, 0.0]] * 2), atol=0.05, rtol=0)
+    torch.testing.assert_close(
+        out["normal"], torch.tensor([[0.0, 1.0, 0.0]] * 2), atol=0.05, rtol=0
+    )
 
 
 def test_posenet_rejects_bad_arguments():

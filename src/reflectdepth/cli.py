@@ -8,9 +8,11 @@ stderr and exit status 1; set ``REFLECTDEPTH_DEBUG=1`` to see the traceback inst
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 from reflectdepth import __version__
 from reflectdepth.errors import UserError
@@ -71,19 +73,270 @@ def _run_synth(args: argparse.Namespace) -> int:
     return 0
 
 
+def _positive_float(name: str, value: float | None) -> None:
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise UserError(f"{name} must be a positive number, got {value}")
+
+
+def _add_model_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--weights",
+        action="append",
+        metavar="PATH",
+        help="exported model (NAME.safetensors + NAME.json); repeat to merge a segmentation "
+        "and a depth export (default: the shipped model)",
+    )
+    p.add_argument("--device", default="cpu", help="torch device: cpu (default), cuda, cuda:1")
+    p.add_argument(
+        "--size", type=_size, default=None, metavar="WxH",
+        help="network input size (default: the size the model was trained at)",
+    )  # fmt: skip
+
+
+def _add_predict(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "predict",
+        help="depth, water mask, plane and point cloud for images",
+        description="Predict depth for an image, the images of a folder, or a list of files. "
+        "Writes NAME_depth.npy (float32, input HxW; metres with --camera-height, else relative "
+        "units), NAME_depth.png (colour, with colour bar), NAME_mask.png, NAME.ply (coloured "
+        "point cloud), NAME.json (plane, K, scale, unit) and NAME_figure.png "
+        "(image | mask | depth) per image. A single bad input is an error and writes nothing; "
+        "with several inputs a bad image is skipped with a warning and the exit status is 1.",
+    )
+    p.add_argument("inputs", nargs="+", metavar="IMAGE|DIR", help="image files and/or folders")
+    p.add_argument("--out", required=True, help="output folder (created if missing)")
+    _add_model_args(p)
+    p.add_argument(
+        "--mask", help="water mask overriding the segmentation (a file used for every image, "
+        "or a folder holding NAME.png per image); water = nonzero",
+    )  # fmt: skip
+    p.add_argument(
+        "--camera-height", type=float, metavar="M",
+        help="camera height above the water in metres: metric depth (scale = h / d)",
+    )  # fmt: skip
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("--fov", type=float, metavar="DEG", help="horizontal field of view")
+    group.add_argument(
+        "--intrinsics", metavar="JSON",
+        help='K as [[fx,0,cx],[0,fy,cy],[0,0,1]], {"K": ...} or {"fx","fy","cx","cy"}, '
+        'optionally with "width"/"height" of the image it is for',
+    )  # fmt: skip
+    p.add_argument(
+        "--no-exif", action="store_true",
+        help="ignore the EXIF 35 mm focal length (used when neither --fov nor --intrinsics)",
+    )  # fmt: skip
+    p.add_argument(
+        "--refine", type=int, default=0, metavar="STEPS",
+        help="test-time refinement steps on each image (self-supervised; e.g. 200)",
+    )  # fmt: skip
+    p.add_argument("--refine-lr", type=float, default=None, help="refinement Adam learning rate")
+    p.add_argument("--ply-stride", type=int, default=1, help="keep every N-th row/column in PLY")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_run_predict)
+
+
+def _run_predict(args: argparse.Namespace) -> int:
+    from reflectdepth import pipeline
+
+    _positive_float("--camera-height", args.camera_height)
+    if args.refine < 0:
+        raise UserError(f"--refine must be >= 0, got {args.refine}")
+    _positive_float("--refine-lr", args.refine_lr)
+    if args.ply_stride < 1:
+        raise UserError(f"--ply-stride must be >= 1, got {args.ply_stride}")
+    if args.fov is not None:
+        pipeline.intrinsics_from_fov(64, 64, args.fov)  # validates the value
+    spec = pipeline.load_intrinsics(args.intrinsics) if args.intrinsics else None
+    if args.mask is not None and not Path(args.mask).exists():
+        raise UserError(f"--mask {args.mask}: file not found")
+    if args.mask is not None and Path(args.mask).is_file():
+        from reflectdepth.io import read_mask
+
+        read_mask(args.mask)  # an unreadable mask fails before anything is written
+    files = pipeline.find_images(args.inputs)
+    predictor = pipeline.Predictor.from_weights(args.weights, args.device, args.size)
+    single = len(files) == 1
+
+    def warn(path: Path, message: str) -> None:
+        print(f"reflectdepth predict: warning: skipped {path}: {message}", file=sys.stderr)
+
+    written, failures = pipeline.predict_files(
+        predictor, files, args.out, mask=args.mask, camera_height=args.camera_height,
+        fov=args.fov, intrinsics=spec, use_exif=not args.no_exif, refine_steps=args.refine,
+        refine_lr=args.refine_lr, ply_stride=args.ply_stride,
+        progress=not args.no_progress and not single,
+        refine_progress=not args.no_progress and args.refine > 0, skip_bad=not single,
+        on_skip=warn,
+        meta={"weights": predictor.source or None},
+    )  # fmt: skip
+    print(f"wrote outputs for {len(written)} image(s) to {args.out}")
+    if failures:
+        print(
+            f"reflectdepth predict: error: {len(failures)} of {len(files)} images failed "
+            "(see the warnings above)",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
+
+
+def _add_evaluate(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "evaluate",
+        help="the paper's metric tables on a dataset with GT",
+        description="The paper's protocol (DESIGN.md §8): per-image median scaling, metrics "
+        "averaged over images, for the entire image, the non-reflective region and the water "
+        "region, segmentation scores, a metric-scale row when cameras.json gives camera "
+        "heights, and oracle rows on request. The model sees only the image and K "
+        "(cameras.json K when given, else the default).",
+    )
+    p.add_argument("--data", required=True, help="dataset folder (DESIGN.md §4 layout)")
+    p.add_argument("--split", default="test", help="split name, or 'all' (default: test)")
+    _add_model_args(p)
+    p.add_argument("--gt-mask", action="store_true", help="add the oracle GT-mask rows")
+    p.add_argument("--gt-plane", action="store_true", help="add the oracle GT-plane-normal rows")
+    p.add_argument("--json", metavar="FILE", help="write the results as JSON")
+    p.add_argument("--limit", type=int, default=None, help="evaluate the first N images only")
+    p.add_argument(
+        "--refine", type=int, default=0, metavar="STEPS",
+        help="test-time refinement steps on every image (slow; compare with and without)",
+    )  # fmt: skip
+    p.add_argument("--refine-lr", type=float, default=None, help="refinement Adam learning rate")
+    p.add_argument(
+        "--baseline", choices=["constant"], default=None,
+        help="evaluate a baseline instead of a model (constant depth everywhere)",
+    )  # fmt: skip
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_run_evaluate)
+
+
+def _run_evaluate(args: argparse.Namespace) -> int:
+    from reflectdepth import evaluation
+
+    if not Path(args.data).is_dir():
+        raise UserError(f"--data {args.data}: dataset folder not found")
+    if args.limit is not None and args.limit < 1:
+        raise UserError(f"--limit must be >= 1, got {args.limit}")
+    if args.refine < 0:
+        raise UserError(f"--refine must be >= 0, got {args.refine}")
+    if args.refine and args.baseline:
+        raise UserError("--refine needs a model, not --baseline")
+    _positive_float("--refine-lr", args.refine_lr)
+    if args.baseline == "constant":
+        predictor: object = evaluation.ConstantDepthPredictor()
+    else:
+        from reflectdepth.pipeline import Predictor
+
+        predictor = Predictor.from_weights(args.weights, args.device, args.size)
+    split = None if args.split == "all" else args.split
+    result = evaluation.evaluate(
+        predictor, args.data, split, gt_mask=args.gt_mask, gt_plane=args.gt_plane,
+        limit=args.limit, refine_steps=args.refine, refine_lr=args.refine_lr,
+        progress=not args.no_progress,
+        meta={"command": _command_line(), "weights": args.weights, "baseline": args.baseline},
+    )  # fmt: skip
+    print(evaluation.format_tables(result))
+    if args.json:
+        evaluation.write_results(args.json, result)
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _add_demo(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "demo",
+        help="run the shipped default model on generated scenes",
+        description="Generate synthetic water scenes with GT into OUT/data, predict them "
+        "(figures, depth maps, point clouds in OUT/predictions), evaluate and print the "
+        "metric table (also OUT/metrics.json). A few minutes on two CPU cores.",
+    )
+    p.add_argument("--out", default="demo_out", help="output folder (default: demo_out)")
+    p.add_argument("--num", type=int, default=6, help="number of scenes (default: 6)")
+    p.add_argument(
+        "--size", type=_size, default=(256, 128), metavar="WxH",
+        help="scene image size (default: 256x128)",
+    )  # fmt: skip
+    p.add_argument("--weights", action="append", metavar="PATH", help="model (default: shipped)")
+    p.add_argument("--device", default="cpu", help="torch device (default: cpu)")
+    p.add_argument("--seed", type=int, default=0, help="scene generator seed")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_run_demo)
+
+
+def _run_demo(args: argparse.Namespace) -> int:
+    from reflectdepth import evaluation
+    from reflectdepth.demo import run_demo
+
+    done = run_demo(
+        args.out, args.num, args.size, args.weights, args.device, args.seed,
+        progress=not args.no_progress,
+    )  # fmt: skip
+    print(evaluation.format_tables(done["result"]))
+    print(f"scenes: {done['data']}\npredictions: {done['predictions']}\nmetrics: {done['metrics']}")
+    return 0
+
+
+def _add_training(sub: argparse._SubParsersAction) -> None:
+    for name, text in (
+        ("train-seg", "train the water-segmentation U-Net (Dice loss)"),
+        ("train-depth", "train depth + pose self-supervised on the reflection"),
+    ):
+        p = sub.add_parser(
+            name,
+            help=text,
+            description=f"{text[0].upper()}{text[1:]}. Writes RUN/config.yaml, checkpoints "
+            "(last.ckpt, best.ckpt), logs and RUN/model.safetensors + model.json for predict. "
+            "Overrides are config keys as key=value (YAML values), e.g. max_steps=500 lr=2e-4.",
+        )
+        p.add_argument("--data", required=True, help="dataset folder (DESIGN.md §4 layout)")
+        p.add_argument("--out", required=True, help="run folder")
+        p.add_argument("--config", help="YAML config (e.g. configs/cpu.yaml)")
+        p.add_argument("--resume", action="store_true", help="continue RUN/last.ckpt")
+        if name == "train-depth":
+            p.add_argument(
+                "--loss", choices=["passim+l1", "ssim+l1", "l1"], help="photometric loss"
+            )
+            p.add_argument("--kernel", type=int, help="SSIM/PASSIM window size (odd)")
+            p.add_argument("--gaussian", action="store_true", help="Gaussian window weights")
+            p.add_argument("--pose", choices=["free", "mirror"], help="pose parameterisation")
+            p.add_argument(
+                "--supervision", choices=["self", "gt"], help="self (reflection) or gt depth"
+            )
+        p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides")
+        p.set_defaults(func=_run_train, kind=name)
+
+
+def _run_train(args: argparse.Namespace) -> int:
+    from reflectdepth import training
+
+    overrides = list(args.overrides)
+    if args.kind == "train-depth":
+        for key in ("loss", "kernel", "pose", "supervision"):
+            if getattr(args, key) is not None:
+                overrides.append(f"{key}={getattr(args, key)}")
+        if args.gaussian:
+            overrides.append("gaussian=true")
+        train = training.train_depth
+    else:
+        train = training.train_segmentation
+    best = train(args.data, args.out, args.config, overrides, args.resume)
+    print(f"checkpoint: {best}\nmodel for predict: {Path(args.out) / 'model.safetensors'}")
+    return 0
+
+
 def _add_stubs(sub: argparse._SubParsersAction) -> None:
     stubs = {
-        "train-seg": "train the water-segmentation U-Net (Dice loss)",
-        "train-depth": "train depth + pose self-supervised on the reflection",
-        "predict": "depth, water mask, plane and point cloud for images",
-        "evaluate": "the paper's metric tables on a dataset with GT",
         "bench": "parameters, FLOPs and latency per stage",
-        "demo": "run the shipped default model on generated scenes",
         "export": "export the networks to ONNX",
     }
     for name, text in stubs.items():
         p = sub.add_parser(name, help=f"{text} (not implemented yet)")
         p.set_defaults(func=_not_implemented(name))
+
+
+def _command_line() -> str:
+    return " ".join(["reflectdepth", *sys.argv[1:]]) if sys.argv else "reflectdepth"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -94,6 +347,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"reflectdepth {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     _add_synth(sub)
+    _add_training(sub)
+    _add_predict(sub)
+    _add_evaluate(sub)
+    _add_demo(sub)
     _add_stubs(sub)
     return parser
 

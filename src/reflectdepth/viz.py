@@ -109,6 +109,55 @@ def save_side_by_side(
     _save(fig, path)
 
 
+def colorbar_strip(
+    height: int, vmin: float, vmax: float, unit: str = "m", cmap: str = "magma_r"
+) -> np.ndarray:
+    """A vertical colour bar with tick labels, ``uint8 (height, w, 3)`` on white.
+
+    Rendered with Matplotlib at exactly ``height`` pixels so it can be put beside a
+    colourised map of that height (:func:`depth_with_colorbar`).
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.colorbar import ColorbarBase
+    from matplotlib.colors import Normalize
+    from matplotlib.figure import Figure
+
+    dpi = 100.0
+    font = float(np.clip(height / 22.0, 4.0, 12.0))
+    width = int(max(40, round(font * 7.5)))
+    fig = Figure(figsize=(width / dpi, height / dpi), dpi=dpi, facecolor="white")
+    FigureCanvasAgg(fig)
+    ax = fig.add_axes((0.08, 0.04, 0.18, 0.92))
+    bar = ColorbarBase(ax, cmap=plt.get_cmap(cmap), norm=Normalize(vmin=vmin, vmax=vmax))
+    bar.ax.tick_params(labelsize=font, length=2, pad=1)
+    bar.set_label(unit, fontsize=font, labelpad=1)
+    fig.canvas.draw()
+    rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3]
+    if rgb.shape[0] != height:  # rounding of the figure size: crop or pad to exactly height
+        rgb = rgb[:height]
+        pad = height - rgb.shape[0]
+        rgb = np.pad(rgb, ((0, pad), (0, 0), (0, 0)), constant_values=255)
+    return np.ascontiguousarray(rgb, dtype=np.uint8)
+
+
+def depth_with_colorbar(depth: np.ndarray, unit: str = "m", cmap: str = "magma_r") -> np.ndarray:
+    """``uint8 (H, W + w, 3)``: the colourised ``depth`` at its own resolution (columns
+    ``0..W-1`` align with the image pixel for pixel) and a labelled colour bar on the right."""
+    vmin, vmax = depth_range(depth)
+    rgb = colorize_depth(depth, vmin, vmax, cmap)
+    bar = colorbar_strip(depth.shape[0], vmin, vmax, unit, cmap)
+    return np.concatenate([rgb, bar], axis=1)
+
+
+def save_depth_colorbar_png(
+    path: str | Path, depth: np.ndarray, unit: str = "m", cmap: str = "magma_r"
+) -> None:
+    """Write :func:`depth_with_colorbar` as an 8-bit PNG, atomically."""
+    from reflectdepth.io import write_image_png
+
+    write_image_png(path, depth_with_colorbar(depth, unit, cmap))
+
+
 def _save(fig: plt.Figure, path: str | Path) -> None:
     """Write a figure atomically (temporary file, then rename) and close it."""
     path = Path(path)

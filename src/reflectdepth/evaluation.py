@@ -1,0 +1,304 @@
+"""The paper's evaluation protocol (DESIGN.md §8) on any dataset in our layout.
+
+Every test image is read at its ground-truth resolution (the :class:`~reflectdepth.pipeline.
+Predictor` resizes internally and returns depth at the input resolution). The model gets only
+what a user would have: the image and its intrinsics ``K`` — from ``cameras.json`` when the
+dataset gives them (a user knows their camera), else the documented default. GT masks, GT
+planes and camera heights enter only in the rows that say so.
+
+Rows (depth metrics per image, then averaged over images; GT depth in (0, 120] valid;
+per-image median scaling unless stated):
+
+``entire``          the plane-completed depth over all valid GT pixels;
+``non_reflective``  the same depth map on GT non-water pixels (GT mask = 0), median-scaled
+                    over that region;
+``water``           the same map on GT water pixels (GT mask = 1), scaled by the ``entire``
+                    row's factor, so the plane completion is judged at the scene's scale;
+``segmentation``    average precision, precision, recall, FPR, FNR of the predicted water
+                    probability against the GT mask, pooled over all pixels;
+``metric_scale``    entire image WITHOUT median scaling, the depth made metric by the known
+                    camera height (``scale = h / d``); only images whose ``cameras.json`` entry
+                    gives ``camera_height`` (present when at least one does);
+``oracle_gt_mask``  (``gt_mask=True``) entire / non_reflective / water with the GT mask given
+                    to the model instead of the segmentation net — an oracle;
+``oracle_gt_plane`` (``gt_plane=True``) the same three with the GT plane NORMAL replacing the
+                    pose net's (the distance, i.e. the scale, stays the model's) — an oracle.
+
+All values are fractions (multiply by 100 for %); ``meta`` records counts, the data, the
+split and the model.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from reflectdepth.errors import UserError
+from reflectdepth.metrics import (
+    DEPTH_METRIC_KEYS,
+    SEGMENTATION_METRIC_KEYS,
+    DepthMetricAccumulator,
+    SegmentationAccumulator,
+)
+from reflectdepth.pipeline import Prediction, default_intrinsics
+
+PathLike = str | os.PathLike
+REGIONS = ("entire", "non_reflective", "water")
+MAX_DEPTH = 120.0
+
+
+class _RegionRows:
+    """Accumulators of the three region rows of one kind of prediction."""
+
+    def __init__(self, max_depth: float) -> None:
+        self.acc = {r: DepthMetricAccumulator(True, max_depth) for r in REGIONS}
+
+    def update(self, depth: torch.Tensor, gt: torch.Tensor, gt_water: torch.Tensor) -> None:
+        entire = self.acc["entire"].update(depth, gt)
+        self.acc["non_reflective"].update(depth, gt, ~gt_water)
+        scale = torch.nan_to_num(entire["scale"], nan=1.0)
+        self.acc["water"].update(depth, gt, gt_water, scale=scale)
+
+    def compute(self) -> dict[str, dict[str, float]]:
+        return {r: a.compute() for r, a in self.acc.items()}
+
+    def counts(self) -> dict[str, int]:
+        return {r: a.count for r, a in self.acc.items()}
+
+
+def evaluate(
+    predictor: Any,
+    data: PathLike,
+    split: str | None = "test",
+    *,
+    gt_mask: bool = False,
+    gt_plane: bool = False,
+    limit: int | None = None,
+    refine_steps: int = 0,
+    refine_lr: float | None = None,
+    max_depth: float = MAX_DEPTH,
+    progress: bool = False,
+    meta: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Evaluate ``predictor`` on ``data`` (module docstring for the rows).
+
+    Args:
+        predictor: a :class:`~reflectdepth.pipeline.Predictor` (or anything with its
+            ``predict(image, K=, mask=, camera_height=, plane_normal=) -> Prediction``
+            and ``describe()``, e.g. :class:`ConstantDepthPredictor`).
+        data: dataset folder (DESIGN.md §4 layout, with depth and masks).
+        split: split name (``splits/NAME.txt``, see ``WaterSceneDataset``); ``None`` = all.
+        gt_mask, gt_plane: add the oracle rows.
+        limit: evaluate only the first ``limit`` images of the split.
+        refine_steps, refine_lr: test-time refinement of every prediction (see
+            :meth:`~reflectdepth.pipeline.Predictor.predict`); 0 = none.
+        max_depth: GT beyond this is invalid (metres; paper: 120).
+        progress: tqdm bar over the images.
+        meta: extra entries for ``result["meta"]`` (e.g. the command line).
+
+    Returns:
+        ``{"entire": {abs_rel, sq_rel, rmse, rmse_log, a1, a2, a3}, "non_reflective": ...,
+        "water": ..., "segmentation": {avg_precision, precision, recall, fpr, fnr},
+        ["metric_scale": ...], ["oracle_gt_mask": {region: ...}],
+        ["oracle_gt_plane": {region: ...}], "meta": {...}}``.
+    """
+    from reflectdepth.data.dataset import WaterSceneDataset
+
+    if limit is not None and limit < 1:
+        raise UserError(f"--limit must be >= 1, got {limit}")
+    dataset = WaterSceneDataset(data, split=split)
+    indices: Iterable[int] = range(len(dataset) if limit is None else min(limit, len(dataset)))
+    if progress:
+        from tqdm import tqdm
+
+        indices = tqdm(list(indices), desc="evaluate", unit="image")
+
+    rows = _RegionRows(max_depth)
+    seg = SegmentationAccumulator()
+    metric = DepthMetricAccumulator(median_scaling=False, max_depth=max_depth)
+    oracle_mask = _RegionRows(max_depth) if gt_mask else None
+    oracle_plane = _RegionRows(max_depth) if gt_plane else None
+    n_images = n_heights = n_planes = 0
+    for index in indices:
+        sample = dataset[index]
+        image = image_to_uint8(sample["image"])
+        K = sample["K"].double().numpy()
+        gt = sample["depth"][None].float()
+        water = sample["mask"][None] > 0.5
+        height = float(sample["camera_height"])
+        known_height = math.isfinite(height) and height > 0
+        refine = {"refine_steps": refine_steps, "refine_lr": refine_lr} if refine_steps else {}
+        pred = predictor.predict(
+            image, K=K, camera_height=height if known_height else None, **refine
+        )
+        depth = _depth_tensor(pred, gt)
+        rows.update(depth, gt, water)
+        seg.update(torch.from_numpy(pred.water_prob)[None, None].float(), water.float())
+        if known_height:
+            metric.update(depth, gt)
+            n_heights += 1
+        if oracle_mask is not None:
+            mask = sample["mask"][0].numpy() > 0.5
+            oracle = predictor.predict(image, K=K, mask=mask, **refine)
+            oracle_mask.update(_depth_tensor(oracle, gt), gt, water)
+        if oracle_plane is not None and bool(sample["has_plane"]):
+            normal = sample["plane_normal"].double().numpy()
+            oracle = predictor.predict(image, K=K, plane_normal=normal, **refine)
+            oracle_plane.update(_depth_tensor(oracle, gt), gt, water)
+            n_planes += 1
+        n_images += 1
+
+    result: dict[str, Any] = rows.compute()
+    result["segmentation"] = seg.compute()
+    counts: dict[str, Any] = {"images": n_images, **rows.counts()}
+    if n_heights:
+        result["metric_scale"] = metric.compute()
+        counts["metric_scale"] = metric.count
+    if oracle_mask is not None:
+        result["oracle_gt_mask"] = oracle_mask.compute()
+        counts["oracle_gt_mask"] = oracle_mask.counts()
+    if oracle_plane is not None:
+        if n_planes == 0:
+            raise UserError(f"--gt-plane: no image of {data} has a plane in cameras.json")
+        result["oracle_gt_plane"] = oracle_plane.compute()
+        counts["oracle_gt_plane"] = oracle_plane.counts()
+    result["meta"] = {
+        "data": str(data),
+        "split": split,
+        "counts": counts,
+        "camera_heights_known": n_heights,
+        "max_depth": max_depth,
+        "refine_steps": refine_steps,
+        "protocol": "DESIGN.md §8: per-image median scaling (metric_scale: none), "
+        "clip [1e-3, max_depth], metrics averaged over images; values are fractions",
+        "model": predictor.describe(),
+        **dict(meta or {}),
+    }
+    return result
+
+
+def image_to_uint8(image: torch.Tensor) -> np.ndarray:
+    """Dataset image ``(3, H, W)`` in [0, 1] → ``uint8 (H, W, 3)`` (exact for 8-bit files)."""
+    arr = image.permute(1, 2, 0).numpy() * 255.0
+    return np.clip(np.rint(arr), 0, 255).astype(np.uint8)
+
+
+def _depth_tensor(pred: Prediction, gt: torch.Tensor) -> torch.Tensor:
+    depth = torch.from_numpy(np.asarray(pred.depth, dtype=np.float32))[None, None]
+    if depth.shape != gt.shape:
+        raise ValueError(
+            f"prediction of shape {tuple(depth.shape[-2:])} for GT of shape {tuple(gt.shape[-2:])}"
+        )
+    return depth
+
+
+class ConstantDepthPredictor:
+    """Baseline: the same depth everywhere (after median scaling: the GT median per image).
+
+    Water probability 0.5 everywhere (chance level: every pixel is called water, so
+    precision is the water fraction); the plane is the level one at unit distance, so with a
+    camera height the constant depth is that height in metres.
+    """
+
+    def __init__(self, depth: float = 1.0) -> None:
+        self.value = float(depth)
+
+    def describe(self) -> dict[str, Any]:
+        return {"baseline": "constant", "depth": self.value}
+
+    def predict(
+        self,
+        image: np.ndarray,
+        K: np.ndarray | None = None,
+        mask: np.ndarray | None = None,
+        camera_height: float | None = None,
+        refine_steps: int = 0,
+        *,
+        plane_normal: Sequence[float] | None = None,
+        **_: Any,
+    ) -> Prediction:
+        h, w = np.asarray(image).shape[:2]
+        scale = 1.0 if camera_height is None else float(camera_height)
+        water = np.ones((h, w), bool) if mask is None else np.asarray(mask, bool)
+        depth = np.full((h, w), self.value * scale, np.float32)
+        return Prediction(
+            depth=depth,
+            mask=water,
+            water_prob=np.full((h, w), 0.5, np.float32) if mask is None else water.astype("f4"),
+            network_depth=depth.copy(),
+            normal=np.array([0.0, 1.0, 0.0]),
+            distance=scale,
+            K=default_intrinsics(w, h) if K is None else np.asarray(K, np.float64),
+            scale=scale,
+            unit="relative" if camera_height is None else "m",
+            unit_description="constant baseline",
+            camera_height=camera_height,
+            mask_source="predicted" if mask is None else "user",
+            network_size=(w, h),
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# tables
+
+_DEPTH_HEADERS = ("AbsRel", "SqRel", "RMS", "RMS(log)", "δ<1.25", "δ<1.25²", "δ<1.25³")
+_SEG_HEADERS = ("AP", "Precision", "Recall", "FPR", "FNR")
+_ROW_LABELS = {
+    "entire": "entire image",
+    "non_reflective": "non-reflective (GT mask = 0)",
+    "water": "water (GT mask = 1)",
+    "metric_scale": "metric scale (camera height, no median scaling)",
+}
+
+
+def _fmt(value: Any, percent: bool) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "-"
+    return f"{100.0 * value:.1f}" if percent else f"{value:.3f}"
+
+
+def _depth_line(label: str, row: Mapping[str, float], width: int) -> str:
+    cells = [_fmt(row.get(k), percent=k in ("a1", "a2", "a3")) for k in DEPTH_METRIC_KEYS]
+    return f"{label:<{width}}" + "".join(f"{c:>10}" for c in cells)
+
+
+def format_tables(result: Mapping[str, Any]) -> str:
+    """The metric tables as text, like the paper: AbsRel, SqRel, RMS, RMS(log) as numbers
+    (RMS in the GT's unit, metres), δ thresholds and segmentation scores in %."""
+    lines: list[tuple[str, Mapping[str, float]]] = []
+    for key in ("entire", "non_reflective", "water", "metric_scale"):
+        if key in result:
+            lines.append((_ROW_LABELS[key], result[key]))
+    for key, title in (
+        ("oracle_gt_mask", "oracle GT mask"),
+        ("oracle_gt_plane", "oracle GT plane"),
+    ):
+        for region in REGIONS:
+            if key in result and region in result[key]:
+                lines.append((f"{title}: {_ROW_LABELS[region]}", result[key][region]))
+    width = max(len(label) for label, _ in lines) + 2
+    counts = result.get("meta", {}).get("counts", {})
+    title = f"Depth ({counts.get('images', '?')} images, per-image median scaling unless noted)"
+    out = [title, " " * width + "".join(f"{h:>10}" for h in _DEPTH_HEADERS)]
+    out += [_depth_line(label, row, width) for label, row in lines]
+    seg = result.get("segmentation", {})
+    out += ["", "Water segmentation (%)", " " * width + "".join(f"{h:>10}" for h in _SEG_HEADERS)]
+    cells = [_fmt(seg.get(k), percent=True) for k in SEGMENTATION_METRIC_KEYS]
+    out.append(f"{'predicted mask':<{width}}" + "".join(f"{c:>10}" for c in cells))
+    return "\n".join(out)
+
+
+def write_results(path: PathLike, result: Mapping[str, Any]) -> Path:
+    """Write the evaluation result as JSON (atomically; NaN as ``null``)."""
+    from reflectdepth import io
+
+    path = Path(path)
+    if path.parent and not path.parent.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+    return io.write_json(path, result)

@@ -1,0 +1,291 @@
+"""Training configurations: flat dataclasses with defaults, a YAML file, then ``key=value``.
+
+``load_config(kind, path, overrides)`` resolves a run's configuration in three layers —
+the dataclass defaults, the YAML file (a flat mapping of the same keys), and overrides
+(``{"key": value}`` or ``["key=value", ...]`` whose values are parsed as YAML, so
+``lr=1e-4`` is a float, ``gaussian=true`` a bool and ``size=[256,128]`` a list). Unknown
+keys and bad values raise :class:`~reflectdepth.errors.UserError` listing the valid keys.
+Keys are flat so the same names work in YAML and on the command line (``--loss``,
+``--kernel``, ``--pose`` of ``train-depth`` are the keys ``loss``, ``kernel``, ``pose``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any, Union, get_args, get_origin, get_type_hints
+
+import yaml
+
+from reflectdepth.errors import UserError
+
+LOSS_VARIANTS = ("passim+l1", "ssim+l1", "l1")
+POSE_HEADS = ("free", "mirror")
+CHOICES: dict[str, tuple[str, ...]] = {
+    "loss": LOSS_VARIANTS,
+    "pose": POSE_HEADS,
+    "pose_distance": ("fixed", "learned"),
+    "depth_input": ("real", "image"),
+    "mask_source": ("gt", "predicted"),
+    "supervision": ("self", "gt"),
+    "up_mode": ("bilinear", "transpose"),
+    "crop": (None, "center", "random"),
+}
+
+
+@dataclasses.dataclass
+class CommonConfig:
+    """Keys shared by both trainings: data, trainer, optimiser of the U-Net."""
+
+    # data
+    size: list[int] | None = None  # [W, H] network input size; None = native image size
+    batch_size: int = 4
+    num_workers: int = 0
+    train_split: str = "train"
+    val_split: str = "test"
+    crop: str | None = None  # None (resize to size), "center" or "random" (training only)
+    hflip: float = 0.0  # probability of a left-right flip of training samples
+    # network
+    width: int = 64
+    up_mode: str = "bilinear"
+    # optimiser (Adam on the U-Net)
+    lr: float = 1e-4
+    weight_decay: float = 0.0
+    lr_step_epochs: int = 0  # StepLR period in epochs; 0 = constant learning rate
+    lr_gamma: float = 0.1
+    # trainer
+    max_epochs: int = 20
+    max_steps: int = -1  # > 0 stops after that many batches (optimisation steps)
+    accelerator: str = "auto"
+    devices: Any = "auto"  # "auto", an int or a list of device ids
+    num_nodes: int = 1
+    strategy: str = "auto"
+    precision: str = "auto"  # "auto": 32-true on CPU, bf16-mixed (or 16-mixed) on GPU
+    seed: int = 0
+    deterministic: bool = False
+    log_every_n_steps: int = 10
+    checkpoint_every_n_steps: int = 200  # last.ckpt refresh period; 0 = epoch ends only
+    num_sanity_val_steps: int = 2
+    check_val_every_n_epoch: int | None = 1  # None: validate every val_check_interval batches
+    # fraction of an epoch (float) or a number of batches (int), as in Lightning
+    val_check_interval: int | float = 1.0
+    limit_train_batches: int | float = 1.0
+    limit_val_batches: int | float = 1.0
+    num_log_images: int = 4  # example images per validation epoch (TensorBoard only)
+    progress_bar: bool = True
+    tensorboard: bool = True
+
+    def validate(self) -> None:
+        """Raise :class:`UserError` for values no run can use."""
+        for key, choices in CHOICES.items():
+            if hasattr(self, key) and getattr(self, key) not in choices:
+                raise UserError(f"config {key}={getattr(self, key)!r}: expected one of {choices}")
+        if self.size is not None:
+            if len(self.size) != 2 or any(int(v) < 1 for v in self.size):
+                raise UserError(f"config size={self.size}: expected [W, H] with positive ints")
+        positive = ("batch_size", "width", "num_nodes", "log_every_n_steps")
+        for key in positive:
+            if getattr(self, key) < 1:
+                raise UserError(f"config {key}={getattr(self, key)}: must be >= 1")
+        if not 0.0 <= self.hflip <= 1.0:
+            raise UserError(f"config hflip={self.hflip}: must be a probability in [0, 1]")
+        if not self.lr > 0:
+            raise UserError(f"config lr={self.lr}: must be > 0")
+        if self.max_epochs < 1 and self.max_steps < 1:
+            raise UserError("config: one of max_epochs or max_steps must be positive")
+
+
+@dataclasses.dataclass
+class SegConfig(CommonConfig):
+    """Water segmentation (Dice loss, Adam)."""
+
+    dice_eps: float = 1.0
+    threshold: float = 0.5  # probability above which a pixel is water (metrics, masks)
+
+
+@dataclasses.dataclass
+class DepthConfig(CommonConfig):
+    """Self-supervised reflection depth (DepthNet + PoseNet), or GT-supervised reference."""
+
+    supervision: str = "self"  # "self" (photometric, paper) or "gt" (SILog on GT depth)
+    # photometric loss
+    loss: str = "passim+l1"
+    alpha: float = 0.75
+    kernel: int = 5
+    gaussian: bool = False
+    smoothness: float = 1e-3  # weight of the edge-aware smoothness; 0 switches it off
+    multiscale: bool = False  # photometric loss at 4 decoder scales, up-sampled to full size
+    silog_lambda: float = 0.85  # supervision=gt: variance weight of the scale-invariant log loss
+    # depth network
+    min_depth: float = 0.1
+    max_depth: float = 100.0
+    init_depth: float | None = 20.0  # initial prediction (camera heights); None = sigmoid midpoint
+    depth_input: str = "real"  # "real" (I_real, water zeroed) or "image" (the whole photo)
+    # pose network
+    pose: str = "mirror"
+    pose_distance: str = "fixed"
+    pose_max_angle_deg: float = 30.0
+    pose_output_scale: float = 0.01
+    pretrained_path: str | None = None  # local torchvision resnet18 ImageNet state dict
+    pose_lr: float = 1e-3  # SGD
+    pose_momentum: float = 0.9
+    # water mask used for training
+    mask_source: str = "gt"  # "gt" or "predicted" (frozen segmentation net, seg_weights)
+    seg_weights: str | None = None
+    seg_threshold: float = 0.5
+    # evaluation
+    max_eval_depth: float = 120.0  # metres; GT beyond is invalid (paper)
+
+    def validate(self) -> None:
+        super().validate()
+        if self.kernel < 1 or self.kernel % 2 == 0:
+            raise UserError(f"config kernel={self.kernel}: must be a positive odd integer")
+        if not 0.0 <= self.alpha <= 1.0:
+            raise UserError(f"config alpha={self.alpha}: must be in [0, 1]")
+        if self.smoothness < 0:
+            raise UserError(f"config smoothness={self.smoothness}: must be >= 0")
+        if not 0.0 < self.min_depth < self.max_depth:
+            raise UserError(
+                f"config min_depth={self.min_depth}, max_depth={self.max_depth}: need 0 < min < max"
+            )
+        if self.init_depth is not None and not self.min_depth < self.init_depth < self.max_depth:
+            raise UserError(f"config init_depth={self.init_depth}: must lie in (min, max)_depth")
+        if not self.pose_lr > 0:
+            raise UserError(f"config pose_lr={self.pose_lr}: must be > 0")
+        if self.mask_source == "predicted" and not self.seg_weights:
+            raise UserError("config mask_source=predicted needs seg_weights=PATH (seg.safetensors)")
+
+
+CONFIGS: dict[str, type[CommonConfig]] = {"segmentation": SegConfig, "depth": DepthConfig}
+
+
+def config_keys(kind: str) -> list[str]:
+    """The valid keys of the ``kind`` config (``"segmentation"`` or ``"depth"``)."""
+    return [f.name for f in dataclasses.fields(CONFIGS[kind])]
+
+
+def parse_overrides(overrides: Mapping[str, Any] | Iterable[str] | None) -> dict[str, Any]:
+    """``{"k": v}`` or ``["k=v", ...]`` → dict; values of strings are parsed as YAML."""
+    if overrides is None:
+        return {}
+    if isinstance(overrides, Mapping):
+        return dict(overrides)
+    if isinstance(overrides, str):
+        overrides = [overrides]
+    out: dict[str, Any] = {}
+    for item in overrides:
+        key, sep, text = str(item).partition("=")
+        if not sep or not key.strip():
+            raise UserError(f"override {item!r}: expected key=value")
+        try:
+            out[key.strip()] = yaml.safe_load(text) if text.strip() else None
+        except yaml.YAMLError as exc:
+            raise UserError(f"override {item!r}: value is not valid YAML ({exc})") from None
+    return out
+
+
+def _union_members(hint: Any) -> tuple[Any, ...]:
+    """The members of ``X | Y`` / ``Optional[X]``, or ``()`` for other hints."""
+    return get_args(hint) if get_origin(hint) in (Union, types.UnionType) else ()
+
+
+def _is_type(value: Any, hint: Any) -> bool:
+    if hint is Any:
+        return True
+    if _union_members(hint):
+        return any(_is_type(value, h) for h in _union_members(hint))
+    if hint is type(None):
+        return value is None
+    if get_origin(hint) is list:
+        (item,) = get_args(hint)
+        return isinstance(value, list) and all(_is_type(v, item) for v in value)
+    if hint is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    return isinstance(value, hint)
+
+
+def _coerce(key: str, value: Any, hint: Any) -> Any:
+    """Normalise friendly spellings, then type-check ``value`` against ``hint``."""
+    if key == "size" and isinstance(value, str):
+        try:
+            value = [int(v) for v in value.lower().split("x")]
+        except ValueError:
+            raise UserError(f"config size={value!r}: expected WxH or [W, H]") from None
+    if key == "precision" and isinstance(value, int):
+        value = str(value)
+    takes_float = hint is float or float in _union_members(hint)
+    if takes_float and isinstance(value, str):
+        # YAML 1.1 reads "1e-4" (no dot) as a string; accept it as the number it means.
+        try:
+            value = float(value)
+        except ValueError:
+            pass
+    if not _is_type(value, hint):
+        name = getattr(hint, "__name__", None) or str(hint).replace("typing.", "")
+        raise UserError(f"config {key}={value!r}: expected {name}")
+    keeps_int = hint is int or int in _union_members(hint)
+    if takes_float and not keeps_int and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if isinstance(value, float) and math.isnan(value):
+        raise UserError(f"config {key}: NaN is not a valid value")
+    return value
+
+
+def load_config(
+    kind: str,
+    path: str | Path | None = None,
+    overrides: Mapping[str, Any] | Iterable[str] | None = None,
+) -> CommonConfig:
+    """Resolve a ``kind`` (``"segmentation"`` / ``"depth"``) config: defaults ← YAML ← overrides."""
+    if kind not in CONFIGS:
+        raise ValueError(f"unknown config kind {kind!r}; valid: {', '.join(CONFIGS)}")
+    cls = CONFIGS[kind]
+    values: dict[str, Any] = {}
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            raise UserError(f"config file not found: {path}")
+        try:
+            loaded = yaml.safe_load(path.read_text()) or {}
+        except (yaml.YAMLError, UnicodeDecodeError) as exc:
+            raise UserError(f"config file {path} is not valid YAML: {exc}") from None
+        if not isinstance(loaded, dict):
+            raise UserError(f"config file {path}: expected a mapping of key: value")
+        values.update(_checked_keys(kind, loaded, str(path)))
+    values.update(_checked_keys(kind, parse_overrides(overrides), "overrides"))
+    hints = get_type_hints(cls)
+    config = cls(**{k: _coerce(k, v, hints[k]) for k, v in values.items()})
+    config.validate()
+    return config
+
+
+def _checked_keys(kind: str, values: Mapping[str, Any], where: str) -> dict[str, Any]:
+    valid = config_keys(kind)
+    unknown = sorted(set(values) - set(valid))
+    if unknown:
+        raise UserError(
+            f"{where}: unknown {kind} config key(s) {', '.join(unknown)}; "
+            f"valid keys: {', '.join(valid)}"
+        )
+    return dict(values)
+
+
+def config_to_dict(config: CommonConfig) -> dict[str, Any]:
+    """The config as a plain dict (YAML/JSON-serialisable)."""
+    return dataclasses.asdict(config)
+
+
+def write_config(config: CommonConfig, path: str | Path) -> Path:
+    """Write the resolved config as YAML (atomically), with the keys in declaration order."""
+    from reflectdepth.io import atomic_path
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        Path(tmp).write_text(yaml.safe_dump(config_to_dict(config), sort_keys=False))
+    return path

@@ -1,0 +1,52 @@
+"""Network exports: several networks in one safetensors file with a JSON config.
+
+Keys are ``"<network>.<parameter>"`` with the registry names of
+:mod:`reflectdepth.networks` (``segmentation``, ``depth``, ``pose``); the JSON config is
+``{"format": "reflectdepth-networks", "version": 1, "networks": {name: net.config}, ...}``
+plus whatever the writer adds (a training run adds ``kind``, ``input_size``,
+``train_config``, ``checkpoint``). Loading needs neither Lightning nor a checkpoint.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from reflectdepth import io
+from reflectdepth.errors import UserError
+from reflectdepth.networks import bundle_state, networks_from_bundle
+
+EXPORT_FORMAT = "reflectdepth-networks"
+EXPORT_NAME = "model"
+
+
+def export_networks(
+    path: str | os.PathLike,
+    networks: Mapping[str, torch.nn.Module],
+    extra: Mapping[str, Any] | None = None,
+) -> Path:
+    """Write ``networks`` (name → module) as one safetensors file + JSON config; returns it.
+
+    ``path`` is ``NAME`` or ``NAME.safetensors``; ``extra`` adds keys to the JSON config
+    (``kind``, ``input_size``, ``train_config``...).
+    """
+    state, configs = bundle_state({k: v for k, v in networks.items() if v is not None})
+    config = {"format": EXPORT_FORMAT, "version": 1, **dict(extra or {}), "networks": configs}
+    return io.save_weights(path, state, config)
+
+
+def load_networks(
+    path: str | os.PathLike, names: Iterable[str] | None = None
+) -> tuple[dict[str, torch.nn.Module], dict[str, Any]]:
+    """Networks (eval mode, CPU) and the JSON config of an :func:`export_networks` file."""
+    state, config = io.load_weights(path)
+    if config.get("format") != EXPORT_FORMAT or "networks" not in config:
+        raise UserError(f"{path}: not a reflectdepth network export (model.safetensors)")
+    try:
+        return networks_from_bundle(state, config["networks"], names), config
+    except ValueError as exc:
+        raise UserError(f"{path}: {exc}") from None

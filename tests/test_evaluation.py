@@ -1,0 +1,226 @@
+"""Evaluation harness: the DESIGN §8 rows, keys and values, oracle rows, perfect predictor."""
+
+import hashlib
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from reflectdepth import io
+from reflectdepth.cli import main
+from reflectdepth.errors import UserError
+from reflectdepth.evaluation import ConstantDepthPredictor, evaluate, format_tables
+from reflectdepth.metrics import DEPTH_METRIC_KEYS, SEGMENTATION_METRIC_KEYS
+from reflectdepth.networks import DepthNet, PoseNet, SegmentationNet
+from reflectdepth.pipeline import Prediction, Predictor
+from reflectdepth.training.export import export_networks
+
+W, H = 96, 64
+TOP_KEYS = {"entire", "non_reflective", "water", "segmentation", "meta"}
+
+
+def write_dataset(root, num=3, heights=True, seed=0):
+    """A tiny dataset in the DESIGN §4 layout: a wall above a level water plane."""
+    rng = np.random.default_rng(seed)
+    for sub in ("rgb", "depth", "mask", "splits"):
+        (root / sub).mkdir(parents=True, exist_ok=True)
+    cameras, names = {}, []
+    fy, cy = 0.58 * W, (H - 1) / 2
+    rows = np.arange(H, dtype=np.float64)[:, None]
+    for i in range(num):
+        name = f"s{i:02d}"
+        d = 1.5 + i
+        wall = 8.0 + 4 * i
+        depth = np.where(rows > cy, d * fy / np.maximum(rows - cy, 1e-9), wall) * np.ones((1, W))
+        depth = depth.astype(np.float32)
+        mask = np.broadcast_to(rows > cy, (H, W)).copy()
+        image = rng.integers(0, 256, (H, W, 3), dtype=np.uint8)
+        io.write_image_png(root / "rgb" / f"{name}.png", image)
+        io.write_npy(root / "depth" / f"{name}.npy", depth)
+        io.write_mask_png(root / "mask" / f"{name}.png", mask)
+        K = [[0.58 * W, 0, (W - 1) / 2], [0, fy, cy], [0, 0, 1]]
+        entry = {"K": K, "plane": {"normal": [0, 1, 0], "distance": d}}
+        if heights:
+            entry["camera_height"] = d
+        cameras[name] = entry
+        names.append(name)
+    (root / "cameras.json").write_text(json.dumps(cameras))
+    (root / "splits" / "test.txt").write_text("\n".join(names) + "\n")
+    (root / "splits" / "train.txt").write_text("")
+    return names
+
+
+def key(image):
+    return hashlib.sha1(np.ascontiguousarray(image).tobytes()).hexdigest()
+
+
+class PerfectPredictor:
+    """Returns the GT depth and mask of each image (looked up by its pixels)."""
+
+    def __init__(self, root):
+        self.gt = {}
+        for path in sorted((root / "rgb").iterdir()):
+            name = path.stem
+            self.gt[key(io.read_image(path))] = (
+                io.read_depth(root / "depth" / f"{name}.npy"),
+                io.read_mask(root / "mask" / f"{name}.png"),
+            )
+        self.calls = []
+
+    def describe(self):
+        return {"perfect": True}
+
+    def predict(self, image, K=None, mask=None, camera_height=None, plane_normal=None, **_):
+        depth, gt_mask = self.gt[key(image)]
+        self.calls.append({"mask": mask, "camera_height": camera_height, "normal": plane_normal})
+        h, w = depth.shape
+        return Prediction(
+            depth=depth.copy(), mask=gt_mask, water_prob=gt_mask.astype(np.float32),
+            network_depth=depth.copy(), normal=np.array([0.0, 1.0, 0.0]),
+            distance=camera_height or 1.0, K=np.asarray(K), scale=1.0,
+            unit="m" if camera_height else "relative", unit_description="gt",
+            camera_height=camera_height, mask_source="user" if mask is not None else "predicted",
+            network_size=(w, h),
+        )  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("data")
+    write_dataset(root)
+    return root
+
+
+@pytest.fixture(scope="module")
+def predictor(tmp_path_factory):
+    torch.manual_seed(0)
+    torch.set_num_threads(1)
+    nets = {
+        "segmentation": SegmentationNet(width=4),
+        "depth": DepthNet(width=4, init_depth=10.0),
+        "pose": PoseNet(),
+    }
+    path = export_networks(
+        tmp_path_factory.mktemp("model") / "model", nets, {"input_size": [64, 32]}
+    )
+    return Predictor.from_weights(path)
+
+
+def check_depth_row(row):
+    assert set(row) == set(DEPTH_METRIC_KEYS)
+    for k in ("a1", "a2", "a3"):
+        assert 0.0 <= row[k] <= 1.0
+    for k in ("abs_rel", "sq_rel", "rmse", "rmse_log"):
+        assert row[k] >= 0.0 and math.isfinite(row[k])
+
+
+def test_perfect_predictor_scores_zero_error(dataset):
+    result = evaluate(PerfectPredictor(dataset), dataset, gt_mask=True, gt_plane=True)
+    for row in (
+        result["entire"],
+        result["non_reflective"],
+        result["water"],
+        result["metric_scale"],
+    ):
+        assert row["abs_rel"] < 1e-6 and row["rmse"] < 1e-4 and row["a1"] == 1.0
+    for region in ("entire", "non_reflective", "water"):
+        assert result["oracle_gt_mask"][region]["abs_rel"] < 1e-6
+        assert result["oracle_gt_plane"][region]["abs_rel"] < 1e-6
+    seg = result["segmentation"]
+    assert seg["precision"] == 1.0 and seg["recall"] == 1.0 and seg["fpr"] == 0.0
+    assert seg["avg_precision"] == pytest.approx(1.0)
+    assert result["meta"]["counts"]["images"] == 3
+
+
+def test_harness_detects_errors(dataset):
+    perfect = PerfectPredictor(dataset)
+    original = perfect.predict
+
+    def noisy(image, **kwargs):
+        pred = original(image, **kwargs)
+        pred.depth = pred.depth * np.float32(1.1)  # 10 % too far: median scaling removes it
+        pred.depth[: H // 4] *= np.float32(2.0)  # the top quarter twice too far: it does not
+        return pred
+
+    perfect.predict = noisy
+    result = evaluate(perfect, dataset)
+    assert result["metric_scale"]["abs_rel"] > 0.1
+    assert 0.05 < result["entire"]["abs_rel"] < 1.0
+    assert result["water"]["abs_rel"] < result["non_reflective"]["abs_rel"]
+
+
+def test_model_evaluation_rows_keys_and_ranges(dataset, predictor):
+    result = evaluate(predictor, dataset, gt_mask=True)
+    assert set(result) == TOP_KEYS | {"metric_scale", "oracle_gt_mask"}
+    for name in ("entire", "non_reflective", "water", "metric_scale"):
+        check_depth_row(result[name])
+    for region in ("entire", "non_reflective", "water"):
+        check_depth_row(result["oracle_gt_mask"][region])
+    assert set(result["segmentation"]) == set(SEGMENTATION_METRIC_KEYS)
+    for value in result["segmentation"].values():
+        assert value is None or math.isnan(value) or 0.0 <= value <= 1.0
+    assert result["meta"]["counts"]["metric_scale"] == 3
+    assert result["meta"]["model"]["weights"]
+    text = format_tables(result)
+    assert "AbsRel" in text and "oracle GT mask" in text and "metric scale" in text
+
+
+def test_gt_mask_rows_use_the_gt_masks(dataset):
+    perfect = PerfectPredictor(dataset)
+    evaluate(perfect, dataset, gt_mask=True, limit=2)
+    given = [c["mask"] for c in perfect.calls if c["mask"] is not None]
+    assert len(given) == 2
+    for mask, name in zip(given, ("s00", "s01"), strict=True):
+        np.testing.assert_array_equal(mask, io.read_mask(dataset / "mask" / f"{name}.png"))
+    # the main rows never see GT masks, and get the camera height from cameras.json
+    main_calls = [c for c in perfect.calls if c["mask"] is None]
+    assert [c["camera_height"] for c in main_calls] == [1.5, 2.5]
+
+
+def test_refinement_is_passed_to_every_prediction(dataset):
+    perfect = PerfectPredictor(dataset)
+    seen = []
+    original = perfect.predict
+
+    def spy(image, **kwargs):
+        seen.append(kwargs.get("refine_steps"))
+        return original(image, **kwargs)
+
+    perfect.predict = spy
+    result = evaluate(perfect, dataset, gt_mask=True, refine_steps=4, limit=1)
+    assert seen == [4, 4] and result["meta"]["refine_steps"] == 4
+
+
+def test_metric_row_only_with_camera_heights(tmp_path):
+    write_dataset(tmp_path, num=2, heights=False)
+    result = evaluate(ConstantDepthPredictor(), tmp_path)
+    assert set(result) == TOP_KEYS
+    # constant depth after median scaling: exact on a constant wall, wrong on the water
+    assert result["non_reflective"]["abs_rel"] < 1e-6
+    assert result["entire"]["abs_rel"] > 0.1
+    with pytest.raises(UserError, match="limit"):
+        evaluate(ConstantDepthPredictor(), tmp_path, limit=0)
+
+
+def test_cli_evaluate_writes_json_with_exact_keys(dataset, tmp_path, capsys):
+    out = tmp_path / "res" / "metrics.json"
+    code = main(
+        ["evaluate", "--data", str(dataset), "--baseline", "constant", "--json", str(out),
+         "--no-progress"]
+    )  # fmt: skip
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "entire image" in printed and "δ<1.25" in printed
+    result = json.loads(out.read_text())
+    assert set(result) == TOP_KEYS | {"metric_scale"}
+    check_depth_row(result["entire"])
+    assert result["meta"]["baseline"] == "constant"
+    assert result["meta"]["command"].startswith("reflectdepth")
+
+
+def test_cli_evaluate_bad_data_is_one_line(tmp_path, capsys):
+    code = main(["evaluate", "--data", str(tmp_path / "nope"), "--baseline", "constant"])
+    err = capsys.readouterr().err
+    assert code != 0 and len(err.strip().splitlines()) == 1 and "nope" in err

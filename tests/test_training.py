@@ -1,0 +1,414 @@
+"""Training: configs, one step per loss/pose variant, overfitting, resume, entry points.
+
+Small and CPU-only: U-Nets of width 8 at 64×32, one thread. The self-supervised overfit test
+uses an analytic scene (a level camera one unit above the water, a textured back wall and
+two boxes, the reflection rendered exactly from the mirrored camera and darkened), because
+at 64×32 the synthetic renderer's soft textures leave GT depth barely better than a
+constant under the photometric loss; the datasets on disk come from ``render_scene``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import lightning.pytorch as pl
+import numpy as np
+import pytest
+import torch
+import yaml
+from torch.utils.data import DataLoader, Dataset, default_collate
+
+from reflectdepth import geometry, io
+from reflectdepth.data.synth.generate import render_scene
+from reflectdepth.errors import UserError
+from reflectdepth.metrics import depth_metrics
+from reflectdepth.training import (
+    DepthSystem,
+    SegmentationSystem,
+    complete_with_plane,
+    config_keys,
+    load_config,
+    load_networks,
+    silog_loss,
+    train_depth,
+    train_segmentation,
+)
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+SMALL = {"width": 8, "batch_size": 2, "progress_bar": False, "num_sanity_val_steps": 0}
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+# ----------------------------------------------------------------------------- scenes
+
+
+def _texture_lookup(tex: np.ndarray, a: np.ndarray, b: np.ndarray, spacing: float) -> np.ndarray:
+    """Bilinear, periodic lookup of a (3, n, n) texture at world coordinates (a, b)."""
+    n = tex.shape[1]
+    fa, fb = a / spacing, b / spacing
+    i0, j0 = np.floor(fa).astype(int), np.floor(fb).astype(int)
+    wa, wb = fa - i0, fb - j0
+    out = np.zeros((3, *a.shape), np.float32)
+    for di, wi in ((0, 1 - wa), (1, wa)):
+        for dj, wj in ((0, 1 - wb), (1, wb)):
+            out += tex[:, (j0 + dj) % n, (i0 + di) % n] * (wi * wj)
+    return out
+
+
+def analytic_scene(width: int = 64, height: int = 32, seed: int = 0, darken: float = 0.7) -> dict:
+    """A level camera at unit height over the water plane y = 1 (y down, camera heights).
+
+    Fronto-parallel textured walls (a back wall and two boxes); real pixels see the walls or
+    the water; a water pixel (u, v) shows the virtual camera's view (centre (0, 2, 0), same
+    orientation, DESIGN §2) at row 2·cy − v, darkened. Returns a dataset-style sample.
+    """
+    rng = np.random.default_rng(seed)
+    f = 0.58 * width
+    cx, cy = (width - 1) / 2, (height - 1) / 2
+    walls = [  # depth z, x range, top y, texture, texel size
+        (25.0 + rng.uniform(-3, 3), -1e9, 1e9, -1e9, rng.random((3, 48, 48)), 4.0),
+        (8.0 + rng.uniform(-1, 1), rng.uniform(-5, -3), rng.uniform(-1, 0), -1.5,
+         rng.random((3, 48, 48)), 1.2),
+        (14.0 + rng.uniform(-2, 2), rng.uniform(0.5, 1.5), rng.uniform(3, 5), -3.0,
+         rng.random((3, 48, 48)), 1.6),
+    ]  # fmt: skip
+    u, v = np.meshgrid(np.arange(width), np.arange(height))
+    rx, ry = (u - cx) / f, (v - cy) / f
+
+    def render(centre_y: float) -> tuple[np.ndarray, np.ndarray]:
+        best = np.full(u.shape, np.inf)
+        colour = np.zeros((3, *u.shape), np.float32)
+        for z, x0, x1, top, tex, texel in walls:
+            x, y = z * rx, centre_y + z * ry
+            hit = (x >= x0) & (x <= x1) & (y >= top) & (y <= 1.0) & (z < best)
+            colour = np.where(hit[None], _texture_lookup(tex, x + 100, y + 100, texel), colour)
+            best = np.where(hit, z, best)
+        return colour, best
+
+    real, depth = render(0.0)
+    z_water = np.where(ry > 0, 1.0 / np.maximum(ry, 1e-12), np.inf)
+    water = z_water < depth
+    virtual, _ = render(2.0)
+    image = np.where(water[None], darken * virtual[:, ::-1], real)
+    K = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1]])
+    return {
+        "image": torch.from_numpy(image.copy()).float(),
+        "depth": torch.from_numpy(np.where(water, z_water, depth))[None].float(),
+        "mask": torch.from_numpy(water.astype(np.float32))[None],
+        "K": torch.from_numpy(K).float(),
+        "plane_normal": torch.tensor([0.0, 1.0, 0.0]),
+        "plane_distance": torch.tensor(1.0),
+        "has_plane": torch.tensor(True),
+        "camera_height": torch.tensor(1.0),
+        "name": f"analytic_{seed}",
+    }
+
+
+class _Repeat(Dataset):
+    def __init__(self, samples: list[dict], length: int) -> None:
+        self.samples, self.length = samples, length
+
+    def __len__(self) -> int:
+        return self.length
+
+    def __getitem__(self, i: int) -> dict:
+        return self.samples[i % len(self.samples)]
+
+
+def _fit(system: pl.LightningModule, samples: list[dict], steps: int, batch_size: int = 1) -> None:
+    trainer = pl.Trainer(
+        max_steps=steps,
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        limit_val_batches=0,
+        num_sanity_val_steps=0,
+    )
+    loader = DataLoader(_Repeat(samples, steps * batch_size), batch_size=batch_size)
+    trainer.fit(system, train_dataloaders=loader)
+    assert trainer.global_step == steps
+
+
+def _write_dataset(root: Path, num: int, size=(64, 32), n_test: int = 2) -> Path:
+    """``num`` render_scene scenes in the DESIGN §4 layout, the first ``n_test`` for test."""
+    for sub in ("rgb", "depth", "mask", "splits"):
+        (root / sub).mkdir(parents=True, exist_ok=True)
+    cameras, names = {}, []
+    for i in range(num):
+        scene = render_scene(100 + i, *size)
+        name = f"scene_{i:02d}"
+        io.write_image_png(root / "rgb" / f"{name}.png", scene.rgb)
+        io.write_depth_png16(root / "depth" / f"{name}.png", scene.depth)
+        io.write_mask_png(root / "mask" / f"{name}.png", scene.mask)
+        cameras[name] = scene.camera_entry()
+        names.append(name)
+    io.write_json(root / "cameras.json", cameras)
+    (root / "splits" / "test.txt").write_text("\n".join(names[:n_test]) + "\n")
+    (root / "splits" / "train.txt").write_text("\n".join(names[n_test:]) + "\n")
+    return root
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    return _write_dataset(tmp_path_factory.mktemp("data"), 6)
+
+
+# ----------------------------------------------------------------------------- config
+
+
+def test_config_layers_and_typed_overrides(tmp_path):
+    path = tmp_path / "c.yaml"
+    path.write_text("width: 16\nlr: 1.0e-3\nloss: ssim+l1\nsize: [128, 64]\n")
+    cfg = load_config("depth", path, ["lr=2e-4", "gaussian=true", "size=96x48", "kernel=7"])
+    assert (cfg.width, cfg.loss, cfg.gaussian, cfg.kernel) == (16, "ssim+l1", True, 7)
+    assert cfg.lr == pytest.approx(2e-4) and isinstance(cfg.lr, float)
+    assert cfg.size == [96, 48]
+    assert load_config("depth", overrides={"max_depth": 80}).max_depth == 80.0
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (["widht=8"], "unknown depth config key.*widht.*valid keys: size, batch_size"),
+        (["loss=ssim"], r"loss='ssim': expected one of \('passim\+l1'"),
+        (["kernel=4"], "positive odd"),
+        (["width=wide"], "width='wide': expected int"),
+        (["noequals"], "expected key=value"),
+        (["mask_source=predicted"], "needs seg_weights"),
+    ],
+)
+def test_config_errors_are_clear(overrides, message):
+    with pytest.raises(UserError, match=message):
+        load_config("depth", overrides=overrides)
+
+
+def test_config_file_errors(tmp_path):
+    with pytest.raises(UserError, match="config file not found"):
+        load_config("segmentation", tmp_path / "missing.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("dice_eps: 1\nloss: l1\n")  # a depth key in a segmentation config
+    with pytest.raises(UserError, match=r"bad.yaml: unknown segmentation config key\(s\) loss"):
+        load_config("segmentation", bad)
+
+
+@pytest.mark.parametrize("name", ["paper.yaml", "cpu.yaml", "seg_paper.yaml", "seg_cpu.yaml"])
+def test_shipped_configs_load(name):
+    kind = "segmentation" if name.startswith("seg_") else "depth"
+    cfg = load_config(kind, CONFIGS / name)
+    assert set(yaml.safe_load((CONFIGS / name).read_text())) <= set(config_keys(kind))
+    if name.endswith("paper.yaml"):
+        assert cfg.size == [1024, 512] and cfg.width == 64 and cfg.lr == pytest.approx(1e-4)
+
+
+# ----------------------------------------------------------------------------- pieces
+
+
+def test_complete_with_plane_fills_water_with_exact_plane_depth():
+    K = geometry.default_intrinsics(32, 16)
+    depth = torch.full((1, 1, 16, 32), 7.0)
+    mask = torch.zeros(1, 1, 16, 32)
+    mask[..., 4:, :] = 1.0  # rows 4..7 are at/above the horizon (cy = 7.5): no hit
+    normal, distance = torch.tensor([[0.0, 1.0, 0.0]]), torch.tensor([2.0])
+    out = complete_with_plane(depth, mask, normal, distance, K)
+    rows = torch.arange(16, dtype=torch.float32)[:, None].expand(16, 32)
+    below = rows > 7.5
+    exact = 2.0 * K[0, 1, 1] / (rows - 7.5)  # z = d / (n·r) with n·r = (v - cy)/fy
+    torch.testing.assert_close(out[0, 0][below], exact[below])
+    assert (out[0, 0][~below] == 7.0).all()
+
+
+def test_silog_loss_is_scale_invariant_with_lambda_one():
+    gt = torch.rand(2, 1, 8, 8) * 10 + 1
+    valid = torch.ones_like(gt, dtype=torch.bool)
+    assert silog_loss(3.0 * gt, gt, valid, lam=1.0) < 1e-3
+    assert silog_loss(3.0 * gt, gt, valid, lam=0.85) > 0.3
+    assert silog_loss(gt * torch.exp(torch.randn_like(gt)), gt, valid, lam=1.0) > 0.5
+
+
+# ----------------------------------------------------------------------------- depth steps
+
+
+@pytest.mark.parametrize("pose", ["free", "mirror"])
+@pytest.mark.parametrize("loss", ["l1", "ssim+l1", "passim+l1"])
+def test_one_step_per_loss_and_pose_head_updates_both_networks(loss, pose):
+    cfg = load_config("depth", overrides={**SMALL, "loss": loss, "pose": pose, "multiscale": True})
+    system = DepthSystem(cfg)
+    depth_before = [p.detach().clone() for p in system.depth_net.parameters()]
+    pose_before = [p.detach().clone() for p in system.pose_net.parameters()]
+    _fit(system, [analytic_scene(seed=0), analytic_scene(seed=1)], steps=1, batch_size=2)
+    changed = lambda new, old: sum(not torch.equal(a, b) for a, b in zip(new, old, strict=True))  # noqa: E731
+    assert changed(system.depth_net.parameters(), depth_before) > len(depth_before) // 2
+    assert changed(system.pose_net.parameters(), pose_before) >= 2  # at least the last layer
+
+
+def test_gt_supervision_step_and_validation_metrics():
+    cfg = load_config("depth", overrides={**SMALL, "supervision": "gt"})
+    system = DepthSystem(cfg)
+    assert system.pose_net is None
+    before = [p.detach().clone() for p in system.depth_net.parameters()]
+    _fit(system, [analytic_scene(seed=2)], steps=2)
+    assert any(
+        not torch.equal(a, b) for a, b in zip(system.depth_net.parameters(), before, strict=True)
+    )
+    batch = default_collate([analytic_scene(seed=2)])
+    system.eval()
+    with torch.no_grad():
+        out = system.shared_step(batch)
+        completed = system.completed_depth(batch, out)
+    water = batch["mask"] > 0.5
+    # the oracle plane at unit distance is exact on the water (camera height 1 here)
+    torch.testing.assert_close(completed[water], batch["depth"][water], rtol=1e-4, atol=1e-4)
+
+
+def test_degenerate_pose_raises_a_clear_error(monkeypatch):
+    system = DepthSystem(load_config("depth", overrides=SMALL))
+    real_forward = system.pose_net.forward
+
+    def nan_pose(real, virtual):
+        out = real_forward(real, virtual)
+        return {**out, "t": out["t"] * float("nan")}
+
+    monkeypatch.setattr(system.pose_net, "forward", nan_pose)
+    with pytest.raises(FloatingPointError, match="PoseNet output t is not finite.*pose_lr"):
+        system.shared_step(default_collate([analytic_scene()]))
+
+
+def _evaluate(system: DepthSystem, batch: dict) -> tuple[float, float]:
+    system.eval()
+    with torch.no_grad():
+        out = system.shared_step(batch)
+    system.train()
+    non_water = batch["mask"] < 0.5
+    return float(out["photometric"]), depth_metrics(out["depth"], batch["depth"], non_water)[
+        "abs_rel"
+    ]
+
+
+def test_self_supervised_overfit_lowers_photometric_loss_and_abs_rel():
+    pl.seed_everything(0, verbose=False)
+    sample = analytic_scene(seed=0)
+    cfg = load_config("depth", overrides={**SMALL, "batch_size": 1, "lr": 1e-3, "smoothness": 1e-2})
+    system = DepthSystem(cfg)
+    batch = default_collate([sample])
+    photo0, abs_rel0 = _evaluate(system, batch)
+    _fit(system, [sample], steps=150)
+    photo1, abs_rel1 = _evaluate(system, batch)
+    assert photo1 < 0.8 * photo0
+    assert abs_rel0 > 0.4  # the untrained, constant-depth prediction
+    assert abs_rel1 < 0.5 * abs_rel0
+
+
+def test_segmentation_overfits_a_few_images_to_dice_above_0_9():
+    pl.seed_everything(0, verbose=False)
+    samples = []
+    for seed in range(4):
+        scene = render_scene(200 + seed, 64, 32)
+        samples.append(
+            {
+                "image": torch.from_numpy(scene.rgb).permute(2, 0, 1).float() / 255.0,
+                "mask": torch.from_numpy(scene.mask.astype(np.float32))[None],
+            }
+        )
+    system = SegmentationSystem(load_config("segmentation", overrides={**SMALL, "lr": 1e-2}))
+    _fit(system, samples, steps=120, batch_size=4)
+    batch = default_collate(samples)
+    system.eval()
+    with torch.no_grad():
+        prob = system(batch["image"])
+    hard = (prob > 0.5).float()
+    dice = 2 * (hard * batch["mask"]).sum() / (hard.sum() + batch["mask"].sum())
+    assert dice > 0.9
+
+
+# ----------------------------------------------------------------------------- entry points
+
+
+class _KillAt(pl.Callback):
+    def __init__(self, step: int) -> None:
+        self.step = step
+
+    def on_train_batch_end(self, trainer, *args) -> None:
+        if trainer.global_step == self.step:
+            raise RuntimeError("killed")
+
+
+def _ckpt_step(path: Path) -> int:
+    return int(torch.load(path, map_location="cpu", weights_only=True)["global_step"])
+
+
+def test_killed_run_resumes_from_last_checkpoint_at_the_same_step(dataset, tmp_path):
+    out = tmp_path / "run"
+    overrides = {**SMALL, "max_steps": 7, "checkpoint_every_n_steps": 2, "limit_val_batches": 0}
+    with pytest.raises(RuntimeError, match="killed"):
+        train_depth(dataset, out, overrides=overrides, logger=False, callbacks=[_KillAt(5)])
+    assert _ckpt_step(out / "last.ckpt") == 4  # the last periodic save before the kill
+    with pytest.raises(UserError, match="already holds a run"):
+        train_depth(dataset, out, overrides=overrides, logger=False)
+
+    class Record(pl.Callback):
+        def __init__(self) -> None:
+            self.steps: list[int] = []
+
+        def on_train_batch_start(self, trainer, *args) -> None:
+            self.steps.append(trainer.global_step)
+
+    record = Record()
+    train_depth(dataset, out, overrides={"max_steps": 7}, resume=True, logger=False,
+                callbacks=[record])  # fmt: skip
+    assert record.steps == [4, 5, 6]  # continues at the saved step, config from the run folder
+    assert _ckpt_step(out / "last.ckpt") == 7
+    with pytest.raises(UserError, match="nothing to resume"):
+        train_depth(dataset, tmp_path / "other", resume=True)
+
+
+def test_entry_points_write_config_checkpoints_and_exports(dataset, tmp_path):
+    seg_out = tmp_path / "seg"
+    best = train_segmentation(dataset, seg_out, overrides={**SMALL, "max_epochs": 2})
+    assert best == seg_out / "best.ckpt" and best.is_file() and (seg_out / "last.ckpt").is_file()
+    saved = yaml.safe_load((seg_out / "config.yaml").read_text())
+    assert saved["width"] == 8 and saved["max_epochs"] == 2 and "dice_eps" in saved
+    metrics = (next((seg_out / "csv").glob("version_*")) / "metrics.csv").read_text()
+    assert "val/dice_loss" in metrics and "val/recall" in metrics
+    nets, config = load_networks(seg_out / "model.safetensors")
+    assert set(nets) == {"segmentation"} and config["kind"] == "segmentation"
+
+    config_file = tmp_path / "depth.yaml"
+    config_file.write_text(yaml.safe_dump({**SMALL, "max_epochs": 1, "pose": "free"}))
+    depth_out = tmp_path / "depth"
+    overrides = [
+        "mask_source=predicted",
+        f"seg_weights={seg_out / 'model.safetensors'}",
+        "log_every_n_steps=1",
+    ]
+    train_depth(dataset, depth_out, config=config_file, overrides=overrides)
+    saved = yaml.safe_load((depth_out / "config.yaml").read_text())
+    assert saved["pose"] == "free" and saved["mask_source"] == "predicted"
+    metrics = (next((depth_out / "csv").glob("version_*")) / "metrics.csv").read_text()
+    for key in (
+        "train/photometric",
+        "train/valid_frac",
+        "val/entire/abs_rel",
+        "val/non_reflective/abs_rel",
+        "val/water/abs_rel",
+        "val/normal_error_deg",
+    ):
+        assert key in metrics, key  # fmt: skip
+    assert list((depth_out / "tensorboard").glob("version_*/events.*"))
+
+    nets, config = load_networks(depth_out / "model")
+    assert set(nets) == {"depth", "pose", "segmentation"}
+    assert config["train_config"]["pose"] == "free" and config["checkpoint"] == "best.ckpt"
+    system = DepthSystem.load_from_checkpoint(depth_out / "best.ckpt", weights_only=True)
+    system.eval()
+    image = torch.rand(1, 3, 32, 64)
+    mask = torch.zeros(1, 1, 32, 64)
+    with torch.no_grad():
+        torch.testing.assert_close(nets["depth"](image, mask).depth, system(image, mask))
