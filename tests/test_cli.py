@@ -1,4 +1,4 @@
-"""CLI: help for every command, predict outputs and bad inputs, demo, training wiring, stubs."""
+"""CLI: help for every command, predict outputs and bad inputs, demo, training wiring."""
 
 import json
 import subprocess
@@ -317,8 +317,3 @@ def test_train_commands_map_flags_to_overrides(monkeypatch, tmp_path, capsys):
     assert main(["train-seg", "--data", "D", "--out", "R", "--config", "c.yaml", "--resume"]) == 0
     assert calls["seg"] == ("D", "R", "c.yaml", [], True)
 
-
-@pytest.mark.parametrize("name", ["bench", "export"])
-def test_stub_commands_exit_non_zero(name, capsys):
-    assert main([name]) != 0
-    assert "not implemented" in capsys.readouterr().err

@@ -11,21 +11,11 @@ import argparse
 import math
 import os
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 from reflectdepth import __version__
 from reflectdepth.errors import UserError
-
-Handler = Callable[[argparse.Namespace], int]
-
-
-def _not_implemented(name: str) -> Handler:
-    def run(args: argparse.Namespace) -> int:
-        print(f"reflectdepth {name}: not implemented yet", file=sys.stderr)
-        return 2
-
-    return run
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -132,6 +122,10 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     p.add_argument("--refine-lr", type=float, default=None, help="refinement Adam learning rate")
     p.add_argument("--ply-stride", type=int, default=1, help="keep every N-th row/column in PLY")
+    p.add_argument(
+        "--runtime", choices=["torch", "onnx"], default="torch",
+        help="run the networks with PyTorch (default) or onnxruntime (exported in memory)",
+    )  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_predict)
 
@@ -155,7 +149,9 @@ def _run_predict(args: argparse.Namespace) -> int:
 
         read_mask(args.mask)  # an unreadable mask fails before anything is written
     files = pipeline.find_images(args.inputs)
-    predictor = pipeline.Predictor.from_weights(args.weights, args.device, args.size)
+    predictor = pipeline.Predictor.from_weights(
+        args.weights, args.device, args.size, runtime=args.runtime
+    )
     single = len(files) == 1
 
     def warn(path: Path, message: str) -> None:
@@ -325,14 +321,121 @@ def _run_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_stubs(sub: argparse._SubParsersAction) -> None:
-    stubs = {
-        "bench": "parameters, FLOPs and latency per stage",
-        "export": "export the networks to ONNX",
-    }
-    for name, text in stubs.items():
-        p = sub.add_parser(name, help=f"{text} (not implemented yet)")
-        p.set_defaults(func=_not_implemented(name))
+# Mirrors reflectdepth.bench.STAGES / DEFAULT_LEVERS / LEVERS (not imported: it imports torch).
+BENCH_STAGES = ("segmentation", "depth", "pose", "plane", "predict", "warp_loss", "train_step")
+BENCH_LEVERS = ("eager_fp32", "inference_mode", "channels_last", "bf16", "bf16_channels_last")
+BENCH_EXTRA_LEVERS = ("compile", "compile_bf16_channels_last", "onnx", "fp16",
+                      "fp16_channels_last")  # fmt: skip
+
+
+def _add_bench(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "bench",
+        help="parameters, FLOPs, latency and memory per stage",
+        description="Benchmark random-initialised networks of a config: per stage "
+        f"({', '.join(BENCH_STAGES)}) parameters, FLOPs, median latency after warm-up, peak "
+        "memory, and the fraction of the machine's fp32/bf16 matmul rate measured in the same run; "
+        "every CPU lever is measured against eager fp32. Prints tables; --json writes all.",
+    )
+    p.add_argument(
+        "--config", default="cpu", metavar="cpu|paper|PATH",
+        help="network preset or a depth config YAML (default: cpu)",
+    )  # fmt: skip
+    p.add_argument("--size", type=_size, default=None, metavar="WxH", help="input size")
+    p.add_argument("--json", metavar="FILE", help="write the results as JSON")
+    p.add_argument("--repeats", type=int, default=5, help="timed runs per measurement")
+    p.add_argument("--warmup", type=int, default=2, help="untimed runs before timing")
+    p.add_argument("--device", default="cpu", help="torch device: cpu (default), cuda")
+    p.add_argument(
+        "--stages", default=",".join(BENCH_STAGES),
+        help=f"comma-separated subset of {','.join(BENCH_STAGES)}",
+    )  # fmt: skip
+    p.add_argument(
+        "--levers", default=",".join(BENCH_LEVERS),
+        help="comma-separated levers to compare with eager_fp32 "
+        f"({', '.join(BENCH_LEVERS + BENCH_EXTRA_LEVERS)})",
+    )  # fmt: skip
+    p.add_argument("--compile", action="store_true", help="add the torch.compile levers")
+    p.add_argument("--onnx", action="store_true", help="add the onnxruntime lever")
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    p.add_argument("--train-batch", type=int, default=None, help="training-step batch (1)")
+    p.add_argument(
+        "--predict-batch", type=int, default=4, help="images per batched predict call (1: off)"
+    )
+    p.add_argument("--no-memory", action="store_true", help="skip the memory measurements")
+    p.set_defaults(func=_run_bench)
+
+
+def _run_bench(args: argparse.Namespace) -> int:
+    import torch
+
+    from reflectdepth import bench, io
+
+    if args.threads is not None:
+        if args.threads < 1:
+            raise UserError(f"--threads must be >= 1, got {args.threads}")
+        torch.set_num_threads(args.threads)
+    spec = bench.resolve_spec(args.config, args.size, args.train_batch)
+    levers = [v for v in args.levers.split(",") if v]
+    if args.compile:
+        levers += ["compile", "compile_bf16_channels_last"]
+    if args.onnx:
+        levers.append("onnx")
+    result = bench.run_bench(
+        spec, device=args.device, repeats=args.repeats, warmup=args.warmup,
+        stages=[s for s in args.stages.split(",") if s], levers=dict.fromkeys(levers),
+        predict_batch=args.predict_batch, measure_memory_=not args.no_memory,
+        progress=lambda line: print(f"  measuring {line}", file=sys.stderr, flush=True),
+    )  # fmt: skip
+    result["command"] = _command_line()
+    print(bench.format_table(result))
+    if args.json:
+        io.write_json(args.json, result)
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _add_export(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "export",
+        help="export the networks to ONNX",
+        description="Write segmentation.onnx, depth.onnx and pose.onnx (batch, height and "
+        "width dynamic) and onnx.json (inputs, outputs, configs, parity with PyTorch) into DIR.",
+    )
+    p.add_argument("--onnx", required=True, metavar="DIR", help="output folder")
+    p.add_argument(
+        "--weights", action="append", metavar="PATH",
+        help="exported model (default: the shipped model); repeat to merge exports",
+    )  # fmt: skip
+    p.add_argument("--opset", type=int, default=17, help="ONNX opset (>= 17; default 17)")
+    p.add_argument(
+        "--exporter", choices=["torchscript", "dynamo"], default="torchscript",
+        help="torch.onnx exporter (default: torchscript; dynamo needs onnxscript)",
+    )  # fmt: skip
+    p.add_argument("--no-check", action="store_true", help="skip the onnxruntime parity check")
+    p.set_defaults(func=_run_export)
+
+
+def _run_export(args: argparse.Namespace) -> int:
+    from reflectdepth import export
+    from reflectdepth.pipeline import Predictor
+
+    predictor = Predictor.from_weights(args.weights)
+    nets = {"segmentation": predictor.seg_net, "depth": predictor.depth_net,
+            "pose": predictor.pose_net}  # fmt: skip
+    meta = {"weights": predictor.source, "input_size": predictor.config.get("input_size")}
+    manifest = export.export_onnx(
+        args.onnx, nets, opset=args.opset, exporter=args.exporter, check=not args.no_check,
+        meta=meta,
+    )  # fmt: skip
+    for entry in manifest["networks"].values():
+        diff = entry.get("parity_max_abs_diff")
+        check = "" if diff is None else "  max |onnx - torch|: " + ", ".join(
+            f"{k} {v:.1e}" for k, v in diff.items()
+        )
+        print(f"{Path(args.onnx) / entry['file']}{check}")
+    print(f"wrote {Path(args.onnx) / 'onnx.json'}")
+    return 0
 
 
 def _command_line() -> str:
@@ -351,11 +454,20 @@ def build_parser() -> argparse.ArgumentParser:
     _add_predict(sub)
     _add_evaluate(sub)
     _add_demo(sub)
-    _add_stubs(sub)
+    _add_bench(sub)
+    _add_export(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    if argv is None:  # a real command line: set up the allocator (reflectdepth.runtime)
+        from reflectdepth.runtime import maybe_reexec
+
+        try:
+            maybe_reexec()
+        except UserError as exc:
+            print(f"reflectdepth: error: {exc}", file=sys.stderr)
+            return 1
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

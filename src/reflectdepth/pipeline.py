@@ -56,6 +56,8 @@ PathLike = str | os.PathLike
 #: PoseNet's ResNet18 reduces by 32 and the U-Net pads to a multiple of 16.
 MIN_SIDE = 32
 DEFAULT_THRESHOLD = 0.5
+RUNTIMES = ("torch", "onnx")
+PRECISIONS = ("fp32", "bf16", "fp16")
 DEFAULT_WEIGHTS = "weights/default.safetensors"
 NO_DEFAULT_MODEL = (
     "no shipped default model found; pass --weights PATH (train one with `make weights`)"
@@ -357,6 +359,16 @@ class Predictor:
         config: the weights' JSON config (its ``train_config`` gives the refinement loss).
         source: where the weights came from (recorded in outputs).
         device: torch device.
+        runtime: ``"torch"`` or ``"onnx"`` (the networks exported in memory and run by
+            onnxruntime, :mod:`reflectdepth.runtime`; refinement still uses torch).
+        precision: ``"fp32"``, ``"bf16"`` (autocast; CPUs with native bf16, recent GPUs) or
+            ``"fp16"`` (CUDA autocast) for the network forwards; geometry stays float32.
+        channels_last: run the networks in the channels-last memory format.
+        compile: ``torch.compile`` the networks (inductor with freezing; the first call of
+            each input size compiles, seconds to minutes).
+
+    The defaults of the last four are the measured winners of ``reflectdepth bench`` on
+    CPU (BENCHMARKS.md, "Performance" sections).
     """
 
     def __init__(
@@ -367,6 +379,11 @@ class Predictor:
         config: Mapping[str, Any] | None = None,
         source: Sequence[str] = (),
         device: str | torch.device = "cpu",
+        *,
+        runtime: str = "torch",
+        precision: str = "fp32",
+        channels_last: bool = False,
+        compile: bool = False,
     ) -> None:
         missing = [name for name in ("depth", "pose") if name not in networks]
         if missing:
@@ -388,6 +405,16 @@ class Predictor:
         self.threshold = float(threshold)
         self.config = dict(config or {})
         self.source = [str(s) for s in source]
+        if runtime not in RUNTIMES:
+            raise UserError(f"--runtime must be one of {', '.join(RUNTIMES)}, got {runtime!r}")
+        if precision not in PRECISIONS or (precision == "fp16" and self.device.type != "cuda"):
+            raise UserError(
+                f"precision must be one of {', '.join(PRECISIONS)} (fp16 on CUDA only), "
+                f"got {precision!r} on {self.device}"
+            )
+        self.runtime, self.precision = runtime, precision
+        self.channels_last, self.compile = bool(channels_last), bool(compile)
+        self._infer = self._inference_networks()
 
     @classmethod
     def from_weights(
@@ -396,6 +423,7 @@ class Predictor:
         device: str | torch.device = "cpu",
         network_size: tuple[int, int] | None = None,
         threshold: float | None = None,
+        **options: Any,
     ) -> Predictor:
         """Load a predictor from exported weights (``NAME.safetensors`` + ``NAME.json``).
 
@@ -403,7 +431,8 @@ class Predictor:
         networks are merged (e.g. a segmentation run and a depth run; later ones win);
         ``None`` = the shipped default model. Weights load strictly (a mismatch or a corrupt
         file raises :class:`UserError` naming the file). ``network_size`` overrides the size
-        the depth network was trained at (the export's ``input_size``).
+        the depth network was trained at (the export's ``input_size``). ``options``:
+        ``runtime``, ``precision``, ``channels_last``, ``compile`` of :class:`Predictor`.
         """
         from reflectdepth.training.export import load_networks
 
@@ -429,7 +458,7 @@ class Predictor:
         if threshold is None:
             train = config.get("train_config") or {}
             threshold = float(train.get("seg_threshold", train.get("threshold", DEFAULT_THRESHOLD)))
-        return cls(networks, size, threshold, config, [str(p) for p in paths], device)
+        return cls(networks, size, threshold, config, [str(p) for p in paths], device, **options)
 
     # ------------------------------------------------------------------ description
 
@@ -460,6 +489,8 @@ class Predictor:
                 if net is not None
             },
             "device": str(self.device),
+            "runtime": self.runtime,
+            "precision": self.precision,
         }
 
     # ------------------------------------------------------------------ prediction
@@ -611,10 +642,35 @@ class Predictor:
             mask_n = F.interpolate(user_mask, size=(net_h, net_w), mode="nearest-exact")
         return x_n, K_n, mask_n
 
+    def _inference_networks(self) -> dict[str, Any]:
+        """The callables that run the networks for :meth:`predict` (runtime, format, compile)."""
+        nets = {"segmentation": self.seg_net, "depth": self.depth_net, "pose": self.pose_net}
+        nets = {k: v for k, v in nets.items() if v is not None}
+        if self.runtime == "onnx":
+            from reflectdepth.export import onnx_runtime_networks
+
+            return onnx_runtime_networks(nets, self.device)
+        if self.channels_last:
+            for net in nets.values():
+                net.to(memory_format=torch.channels_last)
+        if self.compile:
+            return {k: torch.compile(v, options={"freezing": True}) for k, v in nets.items()}
+        return nets
+
+    def _autocast(self) -> contextlib.AbstractContextManager:
+        if self.precision == "fp32" or self.runtime == "onnx":
+            return contextlib.nullcontext()
+        dtype = torch.bfloat16 if self.precision == "bf16" else torch.float16
+        return torch.autocast(self.device.type, dtype=dtype)
+
+    def _format(self, x: torch.Tensor) -> torch.Tensor:
+        return x.contiguous(memory_format=torch.channels_last) if self.channels_last else x
+
     def _segment(self, x_n: torch.Tensor, user_mask_n: torch.Tensor | None) -> torch.Tensor:
         if user_mask_n is not None:
             return user_mask_n
-        return self.seg_net(x_n).prob.float()
+        with self._autocast():
+            return self._infer["segmentation"](self._format(x_n)).prob.float()
 
     def _networks_forward(
         self,
@@ -625,10 +681,12 @@ class Predictor:
         mask_n: torch.Tensor,
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Network depth ``(B, 1, h, w)`` and the pose dict, as in training."""
-        depth = depth_net(x_n, mask_n).depth.float()
-        real = x_n * (1.0 - mask_n)
-        virtual = geometry.flip_vertical(x_n, K_n)
-        return depth, pose_net(real, virtual)
+        x_n, mask_n = self._format(x_n), self._format(mask_n)
+        with self._autocast():
+            depth = depth_net(x_n, mask_n).depth.float()
+            real = x_n * (1.0 - mask_n)
+            virtual = geometry.flip_vertical(x_n, K_n)
+            return depth, pose_net(real, virtual)
 
     def _predict_tensors(
         self,
@@ -640,8 +698,8 @@ class Predictor:
         depth_net: torch.nn.Module | None = None,
         pose_net: torch.nn.Module | None = None,
     ) -> list[Prediction]:
-        depth_net = self.depth_net if depth_net is None else depth_net
-        pose_net = self.pose_net if pose_net is None else pose_net
+        depth_net = self._infer["depth"] if depth_net is None else depth_net
+        pose_net = self._infer["pose"] if pose_net is None else pose_net
         b, _, h, w = x.shape
         with torch.inference_mode():
             x_n, K_n, user_mask_n = self._to_network(x, K.float(), user_mask)

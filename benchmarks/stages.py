@@ -1,0 +1,105 @@
+"""Per-stage latency, FLOPs and the CPU levers at the CPU config's sizes and the paper's size.
+
+Runs ``reflectdepth.bench.run_bench`` (what ``reflectdepth bench`` runs) for each case and
+writes one table per case into the "stages" section of BENCHMARKS.md, with the machine's
+fp32 and bf16 matmul rates measured in the same run as the ceiling.
+
+    .venv/bin/python benchmarks/stages.py [--cases cpu:256x128,cpu:512x256,paper:1024x512]
+        [--repeats 5] [--compile] [--onnx] [--json FILE]
+
+The paper case on two CPU cores takes many minutes (two width-64 U-Nets, 771 GFLOP each);
+``--paper-repeats`` keeps it short.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import _report  # noqa: E402
+
+from reflectdepth import bench  # noqa: E402
+
+
+def case_table(result: dict) -> str:
+    rows = []
+    for stage, e in result["stages"].items():
+        ref = e["levers"]["eager_fp32"]
+        for lever, r in e["levers"].items():
+            rows.append([
+                stage if lever == "eager_fp32" else "", lever, e["batch"],
+                f"{e['flops'] / 1e9:.2f}" if lever == "eager_fp32" else "",
+                f"{r['median_s'] * 1e3:.1f}", f"{r['per_image_s'] * 1e3:.1f}",
+                f"{ref['median_s'] / r['median_s']:.2f}x", f"{r['gflops_per_s']:.0f}",
+                f"{100 * r['fraction_of_peak']:.0f}% ({r['peak']})",
+                f"{r.get('peak_tensor_bytes', 0) / 2**20:.0f}",
+            ])  # fmt: skip
+    rates = ", ".join(f"{k} {v['gflops']:.0f} GFLOP/s" for k, v in result["matmul"].items())
+    spec = result["spec"]
+    head = (
+        f"**{spec['name']} config at {spec['size'][0]}x{spec['size'][1]}** (widths seg "
+        f"{spec['seg_width']} / depth {spec['depth_width']}, pose {spec['pose']}); matmul "
+        f"ceiling {rates}; allocator {result['allocator']['mode']}; median of "
+        f"{result['repeats']} runs after {result['warmup']} warm-up runs.\n\n"
+    )
+    return head + _report.table(
+        ["stage", "lever", "batch", "GFLOP", "median ms", "ms / image", "vs eager fp32",
+         "GFLOP/s", "of peak", "tensor MiB"], rows)  # fmt: skip
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--cases", default="cpu:256x128,cpu:512x256,paper:1024x512")
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--paper-repeats", type=int, default=2)
+    p.add_argument("--warmup", type=int, default=1)
+    p.add_argument("--compile", action="store_true", help="add the torch.compile levers")
+    p.add_argument("--onnx", action="store_true", help="add the onnxruntime lever")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--json", help="write all results as JSON")
+    p.add_argument("--no-record", action="store_true", help="do not update BENCHMARKS.md")
+    p.add_argument("--force-record", action="store_true", help="record even on a busy machine")
+    args = p.parse_args()
+    levers = list(bench.DEFAULT_LEVERS)
+    levers += ["compile", "compile_bf16_channels_last"] if args.compile else []
+    levers += ["onnx"] if args.onnx else []
+    monitor = _report.LoadMonitor().start()
+    results, parts = [], []
+    for case in args.cases.split(","):
+        config, size = case.split(":")
+        spec = bench.resolve_spec(config, tuple(int(v) for v in size.lower().split("x")))
+        repeats = args.paper_repeats if spec.name == "paper" else args.repeats
+        stages = bench.STAGES if spec.name != "paper" else (
+            "segmentation", "depth", "pose", "plane", "predict", "train_step")  # fmt: skip
+        print(f"== {case}", file=sys.stderr, flush=True)
+        result = bench.run_bench(
+            spec, device=args.device, repeats=repeats, warmup=args.warmup, stages=stages,
+            levers=levers, predict_batch=4 if spec.name != "paper" else 1,
+            progress=lambda line: print(f"  {line}", file=sys.stderr, flush=True),
+        )  # fmt: skip
+        results.append(result)
+        parts.append(case_table(result))
+        print(bench.format_table(result), flush=True)
+    other = monitor.stop()
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=1))
+    print(f"{_report.command()}\n{_report.machine()}\nother load {other:.2f} cores")
+    if not args.no_record:
+        body = (
+            "Random-initialised networks, batch 1 unless stated. `of peak`: achieved GFLOP/s "
+            "(convolutions and matmuls, 2 FLOPs per multiply-add, FlopCounterMode) over the "
+            "matmul rate measured in the same run (bf16 rate for bf16 levers). `tensor MiB`: "
+            "peak live tensor memory of one call.\n\n" + "\n\n".join(parts)
+        )
+        _report.update_benchmarks_md(
+            "stages", _report.section("stages and CPU levers", body, other, args.force_record)
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

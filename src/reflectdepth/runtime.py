@@ -1,0 +1,294 @@
+"""Process set-up for fast CPU inference, and the onnxruntime session wrappers.
+
+**Allocator.** With glibc's default ``malloc`` every tensor above the mmap threshold (at most
+32 MiB) is a fresh ``mmap``: its pages fault in on first touch and go back to the kernel on
+``free``, so a large U-Net forward pays one page fault per 4 KiB of activations, every call
+(DESIGN §9: ~1.4M faults, 1.4–2× slower). glibc reads its tunables only at start-up, so
+the command-line entry re-executes itself once (:func:`maybe_reexec`) with an environment
+from :func:`allocator_env`:
+
+* ``tunables`` (the default, works with any glibc ≥ 2.26): ``GLIBC_TUNABLES`` with
+  ``mmap_max=0`` (large blocks come from the heap, which is reused), a large
+  ``trim_threshold`` (freed memory is kept for the next forward) and a ``top_pad`` (the heap
+  grows in big steps);
+* ``jemalloc`` / ``tcmalloc``: ``LD_PRELOAD`` of that library when it is installed;
+* ``system`` (or ``off``): leave the process alone.
+
+``REFLECTDEPTH_ALLOCATOR`` picks one (default ``tunables``); an already set ``GLIBC_TUNABLES``
+or ``LD_PRELOAD`` is respected (the user has chosen). ``benchmarks/allocator.py`` measures
+the choices side by side.
+
+**onnxruntime.** :class:`OnnxNetwork` runs one exported network; :func:`onnx_networks`
+wraps sessions so they are called like the PyTorch networks (same inputs, same output
+types), which is how :class:`reflectdepth.pipeline.Predictor` runs ``runtime="onnx"``.
+"""
+
+from __future__ import annotations
+
+import ctypes.util
+import os
+import sys
+from collections.abc import Callable, Mapping, MutableMapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from reflectdepth.errors import UserError
+
+if TYPE_CHECKING:  # torch is imported lazily: the allocator re-exec runs before any import
+    import torch
+
+ALLOCATOR_ENV = "REFLECTDEPTH_ALLOCATOR"
+#: Set in the re-executed process, so it happens at most once (also in its children).
+REEXEC_MARK = "_REFLECTDEPTH_ALLOCATOR_APPLIED"
+ALLOCATORS = ("tunables", "jemalloc", "tcmalloc", "system")
+DEFAULT_ALLOCATOR = "tunables"
+_OFF = ("system", "off", "0", "none", "glibc")
+_MIB = 1024 * 1024
+#: No mmap for large blocks; keep up to 4 GiB of freed heap; grow the heap 64 MiB at a time.
+GLIBC_MALLOC_TUNABLES = (
+    f"glibc.malloc.mmap_max=0:glibc.malloc.trim_threshold={4096 * _MIB}"
+    f":glibc.malloc.top_pad={64 * _MIB}"
+)
+_LIBRARIES = {"jemalloc": ("jemalloc",), "tcmalloc": ("tcmalloc", "tcmalloc_minimal")}
+_LIB_DIRS = ("/usr/lib/x86_64-linux-gnu", "/usr/lib/aarch64-linux-gnu", "/usr/lib64", "/usr/lib",
+             "/usr/local/lib")  # fmt: skip
+
+
+def find_allocator_library(name: str) -> str | None:
+    """Absolute path of the jemalloc or tcmalloc shared library, or ``None`` when absent."""
+    for stem in _LIBRARIES[name]:
+        found = ctypes.util.find_library(stem)
+        if found:
+            if os.path.isabs(found):
+                return found
+            for folder in _LIB_DIRS:
+                path = os.path.join(folder, found)
+                if os.path.isfile(path):
+                    return path
+    return None
+
+
+def _uses_glibc() -> bool:
+    try:
+        return os.confstr("CS_GNU_LIBC_VERSION").startswith("glibc")
+    except (AttributeError, ValueError, OSError):
+        return False
+
+
+def allocator_env(
+    mode: str | None = None,
+    environ: Mapping[str, str] | None = None,
+    find_library: Callable[[str], str | None] = find_allocator_library,
+    glibc: bool | None = None,
+) -> dict[str, str] | None:
+    """The environment to re-execute with for allocator ``mode``, or ``None`` to run as is.
+
+    Args:
+        mode: one of :data:`ALLOCATORS` (``"off"`` = ``"system"``); ``None`` reads
+            ``REFLECTDEPTH_ALLOCATOR`` from ``environ`` (default ``"tunables"``).
+        environ: the current environment (default ``os.environ``); it is not modified.
+        find_library: looks up ``"jemalloc"`` / ``"tcmalloc"`` (a path or ``None``).
+        glibc: whether this process runs on glibc (default: detected).
+
+    ``None`` is returned when the mode is ``system``, when this process was already
+    re-executed, when the user set ``GLIBC_TUNABLES`` (tunables) or ``LD_PRELOAD`` (always
+    respected), when the platform is not glibc (tunables), or when the library is missing —
+    falling back to the tunables then. An unknown mode raises :class:`UserError`.
+    """
+    env = dict(os.environ if environ is None else environ)
+    if mode is None:
+        mode = env.get(ALLOCATOR_ENV, "").strip().lower() or DEFAULT_ALLOCATOR
+    if mode in _OFF:
+        return None
+    if mode not in ALLOCATORS:
+        raise UserError(
+            f"{ALLOCATOR_ENV}={mode!r}: expected one of {', '.join(ALLOCATORS)} (or off)"
+        )
+    if env.get(REEXEC_MARK) or env.get("LD_PRELOAD"):
+        return None
+    if mode in _LIBRARIES:
+        library = find_library(mode)
+        if library is not None:
+            env["LD_PRELOAD"] = library
+            env[REEXEC_MARK] = mode
+            return env
+        mode = "tunables"  # the library is not installed here
+    if glibc is None:
+        glibc = _uses_glibc()
+    if not glibc or env.get("GLIBC_TUNABLES"):
+        return None
+    env["GLIBC_TUNABLES"] = GLIBC_MALLOC_TUNABLES
+    env[REEXEC_MARK] = mode
+    return env
+
+
+def maybe_reexec(
+    argv: Sequence[str] | None = None,
+    environ: MutableMapping[str, str] | None = None,
+    execve: Callable[[str, list[str], dict[str, str]], Any] = os.execve,
+) -> bool:
+    """Re-execute this command line once with the allocator environment (module docstring).
+
+    ``argv`` is the command line after the program name (default ``sys.argv[1:]``); the new
+    process runs ``python -m reflectdepth ARGV``. Returns ``False`` when nothing needs doing
+    (``execve`` does not return otherwise; a failing ``execve`` also returns ``False`` and
+    the command runs in this process).
+    """
+    env = allocator_env(environ=os.environ if environ is None else environ)
+    if env is None or not sys.executable:
+        return False
+    args = list(sys.argv[1:] if argv is None else argv)
+    try:
+        execve(sys.executable, [sys.executable, "-m", "reflectdepth", *args], env)
+    except OSError:
+        return False
+    return True
+
+
+def allocator_state(environ: Mapping[str, str] | None = None) -> dict[str, str | None]:
+    """What allocator set-up this process runs with (for benchmark records)."""
+    env = os.environ if environ is None else environ
+    return {
+        "mode": env.get(REEXEC_MARK) or ("ld_preload" if env.get("LD_PRELOAD") else "system"),
+        "GLIBC_TUNABLES": env.get("GLIBC_TUNABLES"),
+        "LD_PRELOAD": env.get("LD_PRELOAD"),
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# onnxruntime
+
+
+def _import_ort() -> Any:
+    try:
+        import onnxruntime
+    except ImportError:
+        raise UserError(
+            "the ONNX runtime needs the onnxruntime package (pip install onnx onnxruntime)"
+        ) from None
+    return onnxruntime
+
+
+def ort_providers(device: torch.device | str = "cpu") -> list[str]:
+    """onnxruntime execution providers for a torch device (CUDA when asked and available)."""
+    import torch
+
+    ort = _import_ort()
+    if torch.device(device).type == "cuda":
+        if "CUDAExecutionProvider" not in ort.get_available_providers():
+            raise UserError(
+                "--runtime onnx --device cuda: this onnxruntime has no CUDA provider "
+                "(install onnxruntime-gpu)"
+            )
+        return ["CUDAExecutionProvider", "CPUExecutionProvider"]
+    return ["CPUExecutionProvider"]
+
+
+class OnnxNetwork:
+    """One ONNX model in an onnxruntime session; tensors in, tensors out.
+
+    Args:
+        model: a ``.onnx`` file or the serialised model bytes.
+        device: where outputs are returned (and the execution provider).
+        threads: intra-op threads (default: ``torch.get_num_threads()``, so torch and
+            onnxruntime compare on equal terms).
+    """
+
+    def __init__(
+        self, model: str | os.PathLike | bytes, device: torch.device | str = "cpu",
+        threads: int | None = None,
+    ) -> None:  # fmt: skip
+        import torch
+
+        ort = _import_ort()
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = threads or torch.get_num_threads()
+        options.inter_op_num_threads = 1
+        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        source = model if isinstance(model, bytes) else str(Path(model))
+        try:
+            self.session = ort.InferenceSession(
+                source, sess_options=options, providers=ort_providers(device)
+            )
+        except Exception as exc:  # noqa: BLE001 - onnxruntime raises its own exception types
+            where = "ONNX model" if isinstance(model, bytes) else str(model)
+            raise UserError(f"{where}: onnxruntime cannot load it: {exc}") from None
+        self.device = torch.device(device)
+        self.input_names = [i.name for i in self.session.get_inputs()]
+        self.output_names = [o.name for o in self.session.get_outputs()]
+
+    def __call__(self, **inputs: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Run on named ``(B, C, H, W)`` float32 tensors; returns the named outputs."""
+        import torch
+
+        feed = {
+            name: inputs[name].detach().float().contiguous().cpu().numpy()
+            for name in self.input_names
+        }
+        outs = self.session.run(self.output_names, feed)
+        return {
+            name: torch.from_numpy(out).to(self.device)
+            for name, out in zip(self.output_names, outs, strict=True)
+        }
+
+
+class _OnnxModule:
+    """Base of the wrappers: the torch network's ``config`` and attributes, ONNX forward."""
+
+    def __init__(self, session: OnnxNetwork, net: torch.nn.Module) -> None:
+        self.session = session
+        self.config = dict(getattr(net, "config", {}))
+
+    def eval(self) -> _OnnxModule:
+        return self
+
+
+class OnnxSegmentationNet(_OnnxModule):
+    """``image -> SegmentationOutput(prob, logits)`` like :class:`SegmentationNet`."""
+
+    def __call__(self, image: torch.Tensor) -> Any:
+        from reflectdepth.networks import SegmentationOutput
+
+        out = self.session(image=image)
+        return SegmentationOutput(out["prob"], out["logits"])
+
+
+class OnnxDepthNet(_OnnxModule):
+    """``(image, water_mask) -> DepthOutput`` (one scale) like :class:`DepthNet`."""
+
+    def __init__(self, session: OnnxNetwork, net: torch.nn.Module) -> None:
+        super().__init__(session, net)
+        self.min_depth, self.max_depth = net.min_depth, net.max_depth
+        self.input_mode = net.input_mode
+
+    def __call__(self, image: torch.Tensor, water_mask: torch.Tensor | None = None) -> Any:
+        from reflectdepth.networks import DepthOutput
+
+        if water_mask is None:
+            water_mask = image.new_zeros(image.shape[0], 1, *image.shape[2:])
+        out = self.session(image=image, mask=water_mask)
+        return DepthOutput(out["depth"], out["disp"], [out["depth"]], [out["disp"]])
+
+
+class OnnxPoseNet(_OnnxModule):
+    """``(real, virtual) -> {"R", "t", "normal", "distance"}`` like :class:`PoseNet`."""
+
+    def __call__(self, real: torch.Tensor, virtual: torch.Tensor) -> dict[str, torch.Tensor]:
+        return self.session(real=real, virtual=virtual)
+
+
+_WRAPPERS = {"segmentation": OnnxSegmentationNet, "depth": OnnxDepthNet, "pose": OnnxPoseNet}
+
+
+def onnx_networks(
+    networks: Mapping[str, torch.nn.Module],
+    models: Mapping[str, str | os.PathLike | bytes],
+    device: torch.device | str = "cpu",
+) -> dict[str, Any]:
+    """onnxruntime stand-ins for ``networks`` (name → torch module) from exported ``models``
+    (name → ``.onnx`` file or bytes, as written by :mod:`reflectdepth.export`)."""
+    return {
+        name: _WRAPPERS[name](OnnxNetwork(models[name], device), net)
+        for name, net in networks.items()
+        if net is not None
+    }
