@@ -1,12 +1,14 @@
 # CPU-sized self-supervised depth (the shipped default model's recipe): 256x128, width 16.
 #   reflectdepth synth data/synth --num 2300 --size 256x128
 #   reflectdepth train-depth --data data/synth --out runs/cpu --config configs/cpu.yaml
-# Measured: 0.53 s per training step (batch 4, forward + backward + both optimiser steps,
-# 2 threads, 2-core Zen 4, other jobs running) with
-#   python benchmark: DepthSystem(load_config("depth", overrides={"width": 16})) on a 4x3x128x256
-#   batch, median of 6 steps after 2 warm-up steps.
-# 12 epochs of 2000 training images = 6000 steps = ~53 min, plus ~10 s of validation per
-# epoch on 300 test images: about an hour on two cores.
+# Measured (2-core Zen 4, 2 threads, glibc malloc): 0.55 s per training step (median of 10
+# after 2 warm-up; min 0.52 s): batch 4, forward + backward + Adam and SGD steps, with
+#   s = DepthSystem(load_config("depth", "configs/cpu.yaml")); out = s.shared_step(batch)
+#   out["loss"].backward(); [o.step() for o in s.configure_optimizers()[0]]
+# on a random 4x3x128x256 batch with default_intrinsics(256, 128, 4) and the bottom 3/8 water.
+# Sizing: 12 epochs of 2000 training images = 6000 steps = ~55 min, plus ~12 s validation
+# per epoch on 300 test images: about an hour on two cores. Forward FLOPs per image: U-Net
+# 3.0 G + PoseNet 2.6 G (torch FlopCounterMode); 320x160 measured 0.8 s/step (1.5x).
 size: [256, 128]
 width: 16
 batch_size: 4

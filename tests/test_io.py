@@ -475,3 +475,18 @@ def test_load_torch_checkpoints_weights_only(tmp_path):
 
 class _Unsafe:
     pass
+
+
+def test_written_files_get_the_usual_permissions(tmp_path):
+    import stat
+
+    import torch
+
+    old = os.umask(0o022)
+    try:
+        io.save_weights(tmp_path / "w.safetensors", {"a": torch.zeros(2)}, {"k": 1})
+        io.write_json(tmp_path / "x.json", {"a": 1})
+    finally:
+        os.umask(old)
+    for name in ["w.safetensors", "w.json", "x.json"]:
+        assert stat.S_IMODE((tmp_path / name).stat().st_mode) == 0o644, name

@@ -370,6 +370,13 @@ def write_depth_exr(path: PathLike, depth: np.ndarray, channel: str = "Z") -> Pa
 # atomic writers
 
 
+def _umask() -> int:
+    """The process umask (read by setting and restoring it)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 @contextlib.contextmanager
 def atomic_path(path: PathLike) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success move it onto ``path`` atomically.
@@ -391,6 +398,8 @@ def atomic_path(path: PathLike) -> Iterator[Path]:
         yield tmp
         if not tmp.is_file():
             raise OSError(f"writer produced no file for {path}")
+        # Some writers create private (0600) files; give outputs the user's usual mode.
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     finally:
         with contextlib.suppress(FileNotFoundError):

@@ -58,6 +58,9 @@ class WaterSceneDataModule(pl.LightningDataModule):
             raise UserError(f"batch_size must be >= 1, got {batch_size}")
         if num_workers < 0:
             raise UserError(f"num_workers must be >= 0, got {num_workers}")
+        # save_hyperparameters() reads the arguments from this frame: store the root as a str
+        # so checkpoints holding it load with weights_only=True.
+        root = str(root)
         self.root = root
         self.size = parse_size(size)
         self.batch_size, self.num_workers = int(batch_size), int(num_workers)

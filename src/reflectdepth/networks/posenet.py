@@ -91,8 +91,10 @@ class PoseNet(nn.Module):
 
     Args:
         head: ``"free"`` or ``"mirror"`` (module docstring).
-        output_scale: factor on the raw head outputs (small, so training starts near the
-            level mirror; Monodepth2 uses 0.01 for its pose decoder).
+        output_scale: factor on the raw head outputs. The last layer starts at zero (the
+            level unit mirror), so this only sets the learning speed: under SGD a step moves
+            the pose by ``∝ lr · output_scale²``. Monodepth2's 0.01 suits Adam; with SGD it
+            all but freezes the pose, hence 0.1.
         max_angle_deg: ``mirror`` head: bound on pitch and roll of the normal.
         distance: ``mirror`` head: ``"fixed"`` (d = 1) or ``"learned"`` (softplus).
         pretrained_path: local torchvision ``resnet18`` state dict (ImageNet), or ``None``
@@ -102,7 +104,7 @@ class PoseNet(nn.Module):
     def __init__(
         self,
         head: str = "mirror",
-        output_scale: float = 0.01,
+        output_scale: float = 0.1,
         max_angle_deg: float = 30.0,
         distance: str = "fixed",
         pretrained_path: str | None = None,

@@ -128,7 +128,7 @@ class DepthConfig(CommonConfig):
     pose: str = "mirror"
     pose_distance: str = "fixed"
     pose_max_angle_deg: float = 30.0
-    pose_output_scale: float = 0.01
+    pose_output_scale: float = 0.1  # SGD pose steps scale as pose_lr * pose_output_scale**2
     pretrained_path: str | None = None  # local torchvision resnet18 ImageNet state dict
     pose_lr: float = 1e-3  # SGD
     pose_momentum: float = 0.9
