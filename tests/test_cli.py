@@ -255,13 +255,27 @@ def test_no_shipped_model_is_a_clear_error(monkeypatch, tmp_path, capsys):
     image = photo(tmp_path / "lake.png")
     for argv in (
         ["predict", str(image), "--out", str(tmp_path / "o")],
-        ["demo", "--out", str(tmp_path / "demo"), "--no-progress"],
         ["evaluate", "--data", str(tmp_path)],
     ):
         assert main(argv) == 1
         err = capsys.readouterr().err
         assert "no shipped default model" in err and "--weights" in err
-    assert not (tmp_path / "o").exists() and not (tmp_path / "demo").exists()
+    assert not (tmp_path / "o").exists()
+
+
+def test_demo_without_a_shipped_model_says_so_and_writes_scenes(monkeypatch, tmp_path, capsys):
+    import reflectdepth.pipeline as pipeline
+
+    monkeypatch.setattr(pipeline, "default_weights_path", lambda: tmp_path / "none.safetensors")
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--num", "2", "--size", "64x32", "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert "no default model ships yet, so no model ran" in err
+    assert len(list((out / "data" / "rgb").iterdir())) == 2
+    assert len(list((out / "figures").glob("*_gt_figure.png"))) == 2
+    assert not (out / "predictions").exists()
+    # an explicit --weights that does not exist is still an error
+    assert main(["demo", "--out", str(out), "--weights", str(tmp_path / "x.safetensors")]) == 1
 
 
 # ------------------------------------------------------------------------------ demo, training
@@ -316,4 +330,3 @@ def test_train_commands_map_flags_to_overrides(monkeypatch, tmp_path, capsys):
     ]  # fmt: skip
     assert main(["train-seg", "--data", "D", "--out", "R", "--config", "c.yaml", "--resume"]) == 0
     assert calls["seg"] == ("D", "R", "c.yaml", [], True)
-

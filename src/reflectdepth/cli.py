@@ -268,6 +268,15 @@ def _run_demo(args: argparse.Namespace) -> int:
         args.out, args.num, args.size, args.weights, args.device, args.seed,
         progress=not args.no_progress,
     )  # fmt: skip
+    if done.get("model", True) is None:
+        print(
+            "reflectdepth demo: no default model ships yet, so no model ran: wrote the "
+            f"synthetic scenes ({done['data']}) and their ground-truth figures "
+            f"({done['figures']}). Train a model (README, 'Training') and run "
+            "`reflectdepth demo --weights RUN/model.safetensors`.",
+            file=sys.stderr,
+        )
+        return 0
     print(evaluation.format_tables(done["result"]))
     print(f"scenes: {done['data']}\npredictions: {done['predictions']}\nmetrics: {done['metrics']}")
     return 0
@@ -430,8 +439,10 @@ def _run_export(args: argparse.Namespace) -> int:
     )  # fmt: skip
     for entry in manifest["networks"].values():
         diff = entry.get("parity_max_abs_diff")
-        check = "" if diff is None else "  max |onnx - torch|: " + ", ".join(
-            f"{k} {v:.1e}" for k, v in diff.items()
+        check = (
+            ""
+            if diff is None
+            else "  max |onnx - torch|: " + ", ".join(f"{k} {v:.1e}" for k, v in diff.items())
         )
         print(f"{Path(args.onnx) / entry['file']}{check}")
     print(f"wrote {Path(args.onnx) / 'onnx.json'}")

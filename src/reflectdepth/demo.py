@@ -17,7 +17,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from reflectdepth import evaluation, io
+from reflectdepth import evaluation, io, pipeline
 from reflectdepth.errors import UserError
 from reflectdepth.pipeline import Predictor, save_prediction
 
@@ -57,6 +57,8 @@ def run_demo(
     """
     if num < 1:
         raise UserError(f"--num must be >= 1, got {num}")
+    if weights is None and not pipeline.default_weights_path().is_file():
+        return _scenes_only(Path(out), num, size, seed, progress, generate)
     predictor = Predictor.from_weights(weights, device=device, network_size=network_size)
     if generate is None:
         from reflectdepth.data.synth import write_dataset as generate
@@ -100,3 +102,41 @@ def run_demo(
         "outputs": written,
         "result": result,
     }
+
+
+def _scenes_only(
+    out: Path,
+    num: int,
+    size: tuple[int, int],
+    seed: int,
+    progress: bool,
+    generate: Callable[..., Any] | None,
+) -> dict[str, Any]:
+    """The demo while no default model ships: the scenes and their GT figures only.
+
+    Returns ``{"data", "figures", "model": None}``; the CLI says plainly that no model ran.
+    """
+    if generate is None:
+        from reflectdepth.data.synth import write_dataset as generate
+    from reflectdepth.data.dataset import WaterSceneDataset
+    from reflectdepth.viz import save_side_by_side
+
+    _prepare_out(out)
+    data, figures = out / "data", out / "figures"
+    generate(data, num, size=size, seed=seed, progress=progress, test_fraction=0.0)
+    figures.mkdir(exist_ok=True)
+    dataset = WaterSceneDataset(data)
+    written = []
+    for index in range(len(dataset)):
+        sample = dataset[index]
+        path = figures / f"{sample['name']}_gt_figure.png"
+        save_side_by_side(
+            path,
+            evaluation.image_to_uint8(sample["image"]),
+            sample["mask"][0].numpy() > 0.5,
+            sample["depth"][0].numpy(),
+            titles=("image", "GT water mask", "GT depth"),
+        )
+        written.append(path)
+    io.write_json(out / MARKER, {"num": num, "size": list(size), "seed": seed, "model": None})
+    return {"data": data, "figures": figures, "outputs": written, "model": None}
