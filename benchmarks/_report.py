@@ -25,6 +25,10 @@ ROOT = Path(__file__).resolve().parents[1]
 BENCHMARKS_MD = ROOT / "BENCHMARKS.md"
 #: Cores' worth of CPU used by other processes above which figures are not recorded.
 MAX_OTHER_LOAD = 0.5
+QUIET_NOTE = (
+    "To be measured on a quiet machine (the last run shared the CPU with other work; "
+    "rerun the command above)."
+)
 
 
 def cpu_model() -> str:
@@ -117,20 +121,24 @@ def section(
             )
         lines.append(body.rstrip())
     else:
-        lines.append(
-            "To be measured on a quiet machine (the last run shared the CPU with other work; "
-            "rerun the command above)."
-        )
+        lines.append(QUIET_NOTE)
     return f"## Performance: {title}\n\n" + "\n".join(lines) + "\n"
 
 
 def update_benchmarks_md(key: str, text: str, path: Path = BENCHMARKS_MD) -> Path:
-    """Replace (or append) the ``<!-- perf:KEY -->`` block of BENCHMARKS.md with ``text``."""
+    """Replace (or append) the ``<!-- perf:KEY -->`` block of BENCHMARKS.md with ``text``.
+
+    A busy run (``text`` with :data:`QUIET_NOTE`) does not replace figures of a quiet one.
+    """
     start, end = f"<!-- perf:{key} -->", f"<!-- /perf:{key} -->"
     block = f"{start}\n{text.rstrip()}\n{end}\n"
     old = path.read_text() if path.exists() else "# Benchmarks\n"
     pattern = re.compile(re.escape(start) + r".*?" + re.escape(end) + r"\n?", re.S)
-    if pattern.search(old):
+    found = pattern.search(old)
+    if found and QUIET_NOTE in text and QUIET_NOTE not in found.group(0):
+        print(f"BENCHMARKS.md: kept the earlier quiet figures of '{key}' (this run was busy)")
+        return path
+    if found:
         new = pattern.sub(lambda _: block, old)
     else:
         new = old.rstrip() + "\n\n" + block

@@ -126,14 +126,13 @@ def main() -> int:
                "page faults / forward", "max RSS MiB"]  # fmt: skip
     text = _report.table(headers, rows)
     print(f"{_report.command()}\n{_report.machine()}\nother load {other:.2f} cores\n{text}")
-    force = args.force_record
-    if not _report.quiet(other) and not force:
+    partial = not _report.quiet(other) and not args.force_record
+    if partial:
         # Page-fault counts do not depend on the load; latencies do: keep only the counts.
         keep = [0, 1, 4, 5]
         text = _report.table([headers[i] for i in keep], [[r[i] for i in keep] for r in rows])
         text += ("\n\nLatencies left out: the machine was busy (rerun the command on a quiet "
                  "machine for them).")  # fmt: skip
-        force = True
     if not args.no_record:
         body = (
             "One U-Net forward (batch 1, random init, `torch.inference_mode`), median over "
@@ -142,7 +141,8 @@ def main() -> int:
             f"(`GLIBC_TUNABLES={runtime.GLIBC_MALLOC_TUNABLES}`; opt out with "
             "`REFLECTDEPTH_ALLOCATOR=system`).\n\n" + text
         )
-        _report.update_benchmarks_md("allocator", _report.section("allocator", body, other, force))
+        section = _report.section("allocator", body, other, args.force_record, partial)
+        _report.update_benchmarks_md("allocator", section)
     return 0
 
 

@@ -8,7 +8,8 @@ fp32 and bf16 matmul rates measured in the same run as the ceiling.
         [--repeats 5] [--compile] [--onnx] [--json FILE]
 
 The paper case on two CPU cores takes many minutes (two width-64 U-Nets, 771 GFLOP each);
-``--paper-repeats`` keeps it short.
+``--paper-repeats`` keeps it short. ``--flops-only`` records just the parameters and FLOPs
+(no timing, so any machine load is fine).
 """
 
 from __future__ import annotations
@@ -51,6 +52,27 @@ def case_table(result: dict) -> str:
          "GFLOP/s", "of peak", "tensor MiB"], rows)  # fmt: skip
 
 
+def flops_table(cases: list[str]) -> str:
+    """Parameters and FLOPs per stage (no timing: independent of the machine's load)."""
+    import torch
+
+    rows = []
+    for case in cases:
+        config, size = case.split(":")
+        spec = bench.resolve_spec(config, tuple(int(v) for v in size.lower().split("x")))
+        nets = bench.build_networks(spec)
+        inputs = bench._inputs(spec, 1, torch.device("cpu"))
+        eager = bench.LEVERS["eager_fp32"]
+        for stage in ("segmentation", "depth", "pose", "predict", "train_step"):
+            fn = bench._stage_call(stage, nets, spec, inputs, eager, torch.device("cpu"), 1)
+            params = sum(p.numel() for p in nets[stage].parameters()) if stage in nets else None
+            rows.append([f"{spec.name} {spec.size[0]}x{spec.size[1]}", stage,
+                         "-" if params is None else f"{params / 1e6:.2f} M",
+                         f"{bench.count_flops(fn) / 1e9:.1f}"])  # fmt: skip
+            print(rows[-1], file=sys.stderr, flush=True)
+    return _report.table(["config", "stage (batch 1)", "parameters", "GFLOP"], rows)
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--cases", default="cpu:256x128,cpu:512x256,paper:1024x512")
@@ -63,7 +85,23 @@ def main() -> int:
     p.add_argument("--json", help="write all results as JSON")
     p.add_argument("--no-record", action="store_true", help="do not update BENCHMARKS.md")
     p.add_argument("--force-record", action="store_true", help="record even on a busy machine")
+    p.add_argument("--flops-only", action="store_true",
+                   help="only parameters and FLOPs per stage (no timing)")  # fmt: skip
     args = p.parse_args()
+    if args.flops_only:
+        text = flops_table(args.cases.split(","))
+        print(f"{_report.command()}\n{_report.machine()}\n{text}")
+        if not args.no_record:
+            body = (
+                "Random-initialised networks (the counts do not depend on the weights). "
+                "FlopCounterMode: convolutions and matrix products, 2 FLOPs per multiply-add; "
+                "`predict` = segmentation + depth + pose + plane completion; `train_step` = "
+                "depth + pose forward, warp, loss and backward.\n\n" + text
+            )
+            section = _report.section("parameters and FLOPs", body, float("nan"),
+                                      load_independent=True)  # fmt: skip
+            _report.update_benchmarks_md("flops", section)
+        return 0
     levers = list(bench.DEFAULT_LEVERS)
     levers += ["compile", "compile_bf16_channels_last"] if args.compile else []
     levers += ["onnx"] if args.onnx else []
@@ -76,13 +114,22 @@ def main() -> int:
         stages = bench.STAGES if spec.name != "paper" else (
             "segmentation", "depth", "pose", "plane", "predict", "train_step")  # fmt: skip
         print(f"== {case}", file=sys.stderr, flush=True)
+        case_monitor = _report.LoadMonitor().start()
         result = bench.run_bench(
             spec, device=args.device, repeats=repeats, warmup=args.warmup, stages=stages,
             levers=levers, predict_batch=4 if spec.name != "paper" else 1,
             progress=lambda line: print(f"  {line}", file=sys.stderr, flush=True),
         )  # fmt: skip
+        case_load = case_monitor.stop()
+        result["other_load"] = case_load
         results.append(result)
-        parts.append(case_table(result))
+        if _report.quiet(case_load) or args.force_record:
+            parts.append(case_table(result))
+        else:  # one busy case does not spoil the others' figures
+            parts.append(
+                f"**{spec.name} config at {spec.size[0]}x{spec.size[1]}**: to be measured on a "
+                f"quiet machine (other processes used {case_load:.2f} cores during this case)."
+            )
         print(bench.format_table(result), flush=True)
     other = monitor.stop()
     if args.json:

@@ -204,6 +204,9 @@ class OnnxNetwork:
         options = ort.SessionOptions()
         options.intra_op_num_threads = threads or torch.get_num_threads()
         options.inter_op_num_threads = 1
+        # Spinning worker threads would steal the cores from the torch ops that run between
+        # two sessions in the pipeline (measured: 262 -> 49 ms per 256x128 predict).
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         source = model if isinstance(model, bytes) else str(Path(model))
         try:
