@@ -3,7 +3,7 @@ PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: install demo test lint
+.PHONY: install demo test lint weights
 
 $(BIN)/reflectdepth: pyproject.toml
 	bash scripts/install.sh "$(VENV)"
@@ -18,3 +18,7 @@ test: install
 
 lint: install
 	$(BIN)/ruff check src tests benchmarks
+
+# Train the shipped default model on synthetic data (about 1.5 h on two CPU cores).
+weights: install
+	bash scripts/train_default.sh

@@ -50,3 +50,25 @@ def load_networks(
         return networks_from_bundle(state, config["networks"], names), config
     except ValueError as exc:
         raise UserError(f"{path}: {exc}") from None
+
+
+def merge_exports(path: str | os.PathLike, sources: Iterable[str | os.PathLike]) -> Path:
+    """Merge several exports (e.g. a segmentation run and a depth run) into one file.
+
+    Later sources win for a network they share; the JSON config is that of the source holding
+    the depth network (else the first), plus ``"sources"`` listing the merged files. This is
+    how the shipped default model (``reflectdepth/weights/default``) is assembled.
+    """
+    sources = [Path(s) for s in sources]
+    if not sources:
+        raise UserError("merge_exports: no source exports given")
+    networks: dict[str, torch.nn.Module] = {}
+    config: dict[str, Any] = {}
+    for source in sources:
+        nets, cfg = load_networks(source)
+        networks.update(nets)
+        if "depth" in nets or not config:
+            config = cfg
+    extra = {k: v for k, v in config.items() if k not in ("format", "version", "networks")}
+    extra["sources"] = [str(s) for s in sources]
+    return export_networks(path, networks, extra)

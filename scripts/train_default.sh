@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# Reproduce the shipped default model (`make weights`): synthetic data, the CPU-sized
+# segmentation and depth runs, then one merged export at src/reflectdepth/weights/default.*.
+# Each step resumes or is skipped when its output exists, so an interrupted run continues.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BIN="${VENV:-.venv}/bin"
+DATA="${DATA:-data/synth}"
+RUNS="${RUNS:-runs}"
+
+[ -f "$DATA/splits/train.txt" ] || "$BIN/reflectdepth" synth "$DATA" --num 2300 --size 256x128 --seed 0
+
+train() {  # train KIND RUN CONFIG: start, or resume an interrupted run
+    local kind="$1" run="$2" config="$3"
+    if [ -f "$run/model.safetensors" ]; then return; fi
+    if [ -f "$run/last.ckpt" ]; then
+        "$BIN/reflectdepth" "$kind" --data "$DATA" --out "$run" --resume
+    else
+        "$BIN/reflectdepth" "$kind" --data "$DATA" --out "$run" --config "$config"
+    fi
+}
+train train-seg "$RUNS/default_seg" configs/seg_cpu.yaml
+train train-depth "$RUNS/default_depth" configs/cpu.yaml
+
+mkdir -p src/reflectdepth/weights
+"$BIN/python" -c "
+from reflectdepth.training.export import merge_exports
+print(merge_exports('src/reflectdepth/weights/default',
+                    ['$RUNS/default_seg/model.safetensors', '$RUNS/default_depth/model.safetensors']))
+"
+"$BIN/reflectdepth" evaluate --data "$DATA" --split test --json "$RUNS/default_eval.json"
