@@ -21,6 +21,7 @@ from torch.utils.data import DataLoader, Dataset, default_collate
 from reflectdepth import geometry, io
 from reflectdepth.data.synth.generate import render_scene
 from reflectdepth.errors import UserError
+from reflectdepth.losses import masked_mean, photometric_error
 from reflectdepth.metrics import depth_metrics
 from reflectdepth.training import (
     DepthSystem,
@@ -33,6 +34,7 @@ from reflectdepth.training import (
     train_depth,
     train_segmentation,
 )
+from reflectdepth.training.depth import photometric_term
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 SMALL = {"width": 8, "batch_size": 2, "progress_bar": False, "num_sanity_val_steps": 0}
@@ -183,6 +185,8 @@ def test_config_layers_and_typed_overrides(tmp_path):
         (["width=wide"], "width='wide': expected int"),
         (["noequals"], "expected key=value"),
         (["mask_source=predicted"], "needs seg_weights"),
+        (["pe_cap=-0.1"], "pe_cap=-0.1: must be > 0"),
+        (["pe_cap=high"], "pe_cap='high': expected a number > 0, auto or null"),
     ],
 )
 def test_config_errors_are_clear(overrides, message):
@@ -231,6 +235,99 @@ def test_silog_loss_is_scale_invariant_with_lambda_one():
     assert silog_loss(3.0 * gt, gt, valid, lam=1.0) < 1e-3
     assert silog_loss(3.0 * gt, gt, valid, lam=0.85) > 0.3
     assert silog_loss(gt * torch.exp(torch.randn_like(gt)), gt, valid, lam=1.0) > 0.5
+
+
+def _pe_maps(seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """A photometric error map in [0, 0.6], a random valid set, water on the bottom rows."""
+    gen = torch.Generator().manual_seed(seed)
+    pe = 0.6 * torch.rand(2, 1, 8, 12, generator=gen)
+    valid = (torch.rand(2, 1, 8, 12, generator=gen) < 0.6).float()
+    keep = torch.ones_like(pe)
+    keep[..., 6:, :] = 0.0  # water
+    return pe, valid, keep
+
+
+def test_pe_cap_charges_invalid_pixels_exactly_the_cap():
+    cap = 0.33
+    pe, valid, keep = _pe_maps()
+    n = keep.sum()
+    # (a) one invalid non-water pixel among perfect matches costs exactly cap / N
+    loss, frac = photometric_term(
+        torch.zeros_like(pe),
+        torch.ones_like(pe).index_put_(
+            (torch.tensor([0]), torch.tensor([0]), torch.tensor([2]), torch.tensor([3])),
+            torch.tensor(0.0),
+        ),
+        keep,
+        cap,
+    )
+    assert float(loss) == pytest.approx(cap / float(n), rel=1e-6)
+    assert float(frac) == pytest.approx(1 / float(n), rel=1e-6)
+    # no valid pixel at all (even with NaN errors there): the loss is the cap
+    loss, frac = photometric_term(torch.full_like(pe, float("nan")), 0 * valid, keep, cap)
+    assert float(loss) == pytest.approx(cap) and float(frac) == 1.0
+    # the general map: min(pe, cap) on valid, cap on invalid, over ALL non-water pixels
+    loss, frac = photometric_term(pe, valid, keep, cap)
+    ok = (valid * keep) > 0.5
+    expected = (pe.clamp(max=cap)[ok].sum() + cap * (keep.sum() - ok.sum())) / n
+    torch.testing.assert_close(loss, expected)
+    capped = (~ok | (pe >= cap)) & (keep > 0.5)
+    assert float(frac) == pytest.approx(float(capped.sum() / n))
+    assert 0.3 < float(frac) < 0.9  # the random map has both kinds
+
+
+def test_pe_cap_loss_cannot_be_lowered_by_invalidating_a_pixel():
+    cap = 0.33
+    pe, valid, keep = _pe_maps(seed=1)
+    base, _ = photometric_term(pe, valid, keep, cap)
+    base_old, _ = photometric_term(pe, valid, keep, None)
+    ok = ((valid * keep) > 0.5).flatten()
+    lowered_old = 0
+    for i in torch.nonzero(ok).flatten().tolist():
+        fewer = valid.clone().flatten()
+        fewer[i] = 0.0
+        fewer = fewer.view_as(valid)
+        new, _ = photometric_term(pe, fewer, keep, cap)
+        assert float(new) >= float(base) - 1e-7
+        # and exactly by (cap - min(pe, cap)) / N
+        gain = (cap - min(float(pe.flatten()[i]), cap)) / float(keep.sum())
+        assert float(new - base) == pytest.approx(gain, abs=1e-6)
+        lowered_old += float(photometric_term(pe, fewer, keep, None)[0]) < float(base_old)
+    assert lowered_old > 3  # the uncapped mean over valid pixels *can* be lowered this way
+    # gradient: 1/N where the match beats the cap, 0 where capped or invalid
+    pe_grad = pe.clone().requires_grad_(True)
+    photometric_term(pe_grad, valid, keep, cap)[0].backward()
+    live = ((valid * keep) > 0.5) & (pe < cap)
+    torch.testing.assert_close(pe_grad.grad, live.float() / keep.sum())
+
+
+def test_pe_cap_none_is_the_previous_loss_and_the_cap_is_logged():
+    batch = default_collate([analytic_scene(seed=3), analytic_scene(seed=4)])
+    pe, valid, keep = _pe_maps(seed=2)
+    loss, frac = photometric_term(pe, valid, keep, None)
+    assert frac is None
+    torch.testing.assert_close(loss, masked_mean(pe, valid * keep))
+    outs = {}
+    for cap in (None, 0.33, "auto"):
+        pl.seed_everything(0, verbose=False)
+        system = DepthSystem(load_config("depth", overrides={**SMALL, "pe_cap": cap}))
+        with torch.no_grad():
+            outs[cap] = system.shared_step(batch)
+    out = outs[None]
+    keep = 1.0 - out["mask"]
+    pe = photometric_error(batch["image"] * keep, out["warped"] * keep, "passim+l1", 0.75, 5)
+    torch.testing.assert_close(out["photometric"], masked_mean(pe, out["valid"] * keep))
+    assert "capped_frac" not in out
+    capped = outs[0.33]
+    torch.testing.assert_close(capped["warped"], out["warped"])  # same nets (same seed)
+    expected, frac = photometric_term(pe, out["valid"], keep, 0.33)
+    torch.testing.assert_close(capped["photometric"], expected)
+    assert float(capped["capped_frac"]) == pytest.approx(float(frac))
+    assert 0.0 < float(frac) < 1.0 and float(capped["photometric"]) <= 0.33
+    auto = outs["auto"]
+    assert 0.0 < float(auto["pe_cap"]) < 1.0 and "capped_frac" in auto
+    assert load_config("depth", overrides=["pe_cap=auto"]).pe_cap == "auto"
+    assert load_config("depth", overrides=["pe_cap=1"]).pe_cap == 1.0
 
 
 # ----------------------------------------------------------------------------- depth steps

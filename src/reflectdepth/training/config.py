@@ -117,6 +117,10 @@ class DepthConfig(CommonConfig):
     kernel: int = 5
     gaussian: bool = False
     smoothness: float = 1e-3  # weight of the edge-aware smoothness; 0 switches it off
+    # truncated photometric loss: per non-water pixel min(pe, pe_cap), pe_cap where the warp has
+    # no sample, mean over ALL non-water pixels; None = mean over valid pixels (paper);
+    # "auto" = per batch the median pe of the far-depth (no-parallax) warp
+    pe_cap: float | str | None = None
     multiscale: bool = False  # photometric loss at 4 decoder scales, up-sampled to full size
     silog_lambda: float = 0.85  # supervision=gt: variance weight of the scale-invariant log loss
     # depth network
@@ -145,6 +149,10 @@ class DepthConfig(CommonConfig):
             raise UserError(f"config kernel={self.kernel}: must be a positive odd integer")
         if not 0.0 <= self.alpha <= 1.0:
             raise UserError(f"config alpha={self.alpha}: must be in [0, 1]")
+        if isinstance(self.pe_cap, str) and self.pe_cap != "auto":
+            raise UserError(f"config pe_cap={self.pe_cap!r}: expected a number > 0, auto or null")
+        if isinstance(self.pe_cap, float) and not self.pe_cap > 0:
+            raise UserError(f"config pe_cap={self.pe_cap}: must be > 0")
         if self.smoothness < 0:
             raise UserError(f"config smoothness={self.smoothness}: must be >= 0")
         if not 0.0 < self.min_depth < self.max_depth:

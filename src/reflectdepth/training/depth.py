@@ -9,7 +9,10 @@ Per batch (``supervision="self"``):
    the reflection;
 5. ``L = masked_mean(pe(I_real, warped·(1 − M)), valid·(1 − M)) + w·smoothness`` (per scale,
    averaged over scales when ``multiscale``); warped water pixels are zeroed like ``I_real``'s
-   so SSIM/PASSIM windows that straddle the water line compare zeros with zeros;
+   so SSIM/PASSIM windows that straddle the water line compare zeros with zeros. With
+   ``pe_cap = τ`` the photometric term is instead the mean over all non-water pixels of
+   ``min(pe, τ)`` (valid) or ``τ`` (no sample), see :func:`photometric_term`; ``pe_cap: auto``
+   takes τ per batch from the far-depth warp (:meth:`DepthSystem._auto_pe_cap`);
 6. one backward pass, then Adam steps the depth net and SGD the pose net (manual
    optimisation, two optimisers).
 
@@ -44,6 +47,9 @@ from reflectdepth.training.config import DepthConfig, config_to_dict, load_confi
 REGIONS = ("entire", "non_reflective", "water")
 #: Plane distances below this (depth units) mean the virtual camera sits on the real one.
 MIN_PLANE_DISTANCE = 1e-3
+#: ``pe_cap: auto`` when no pixel of the batch has a far-depth reflection sample (the plateau
+#: level measured in docs/self_supervision_findings.md).
+AUTO_PE_CAP_FALLBACK = 0.33
 
 
 def complete_with_plane(
@@ -94,6 +100,39 @@ def silog_loss(
     return per_image[has].mean() if bool(has.any()) else (pred * 0.0).sum()
 
 
+def photometric_term(
+    pe: torch.Tensor,
+    valid: torch.Tensor,
+    keep: torch.Tensor,
+    pe_cap: float | torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Reduce a photometric error map to the training term -> ``(loss, capped_frac)``.
+
+    Args:
+        pe: ``(B, 1, H, W)`` per-pixel photometric error.
+        valid: ``(B, 1, H, W)`` 1 where the reflection sample exists (``reflection_warp``).
+        keep: ``(B, 1, H, W)`` 1 on non-water pixels (the pixels the loss is about).
+        pe_cap: ``None``: the mean of ``pe`` over ``valid·keep`` (paper; ``capped_frac`` is
+            ``None``). A number τ (float or 0-d tensor, no gradient): the truncated loss
+            ``cost = min(pe, τ)`` on valid pixels and ``cost = τ`` on invalid ones, averaged
+            over **all** ``keep`` pixels — a fixed cost, not a smaller denominator, so moving a
+            pixel out of the valid set or onto a no-correspondence match cannot lower the loss.
+
+    Returns:
+        The scalar loss, and for a cap the fraction of ``keep`` pixels that cost τ (invalid or
+        ``pe ≥ τ``; detached).
+    """
+    if pe_cap is None:
+        return masked_mean(pe, valid * keep), None
+    cap = torch.as_tensor(pe_cap, dtype=pe.dtype, device=pe.device).detach()
+    ok = (valid * keep) > 0.5
+    cost = torch.where(ok, torch.minimum(pe, cap), cap.expand_as(pe))
+    loss = masked_mean(cost, keep)
+    capped = (~ok | (pe >= cap)) & (keep > 0.5)
+    frac = capped.sum().to(pe.dtype) / (keep > 0.5).sum().clamp_min(1).to(pe.dtype)
+    return loss, frac.detach()
+
+
 def _normal_error_deg(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
     cos = (pred * gt).sum(dim=1) / (pred.norm(dim=1) * gt.norm(dim=1)).clamp_min(1e-12)
     return torch.rad2deg(torch.acos(cos.clamp(-1.0, 1.0)))
@@ -122,6 +161,8 @@ class DepthSystem(pl.LightningModule):
     Logged every step: ``train/loss``, ``train/photometric`` (scale 0; ``train/photometric_s{k}``
     per scale when multi-scale), ``train/smoothness``, ``train/valid_frac`` (non-water pixels
     with a valid reflection sample), ``train/plane_distance``, ``train/plane_tilt_deg``;
+    with ``pe_cap`` set ``train/capped_frac`` (non-water pixels costing τ, scale 0), and for
+    ``pe_cap: auto`` ``train/pe_cap`` (the batch's τ);
     in ``gt`` mode ``train/silog``. Every validation epoch: ``val/loss`` and the same terms,
     ``val/<region>/<metric>`` for regions entire, non_reflective, water and the seven metrics,
     ``val/normal_error_deg``. ``val/entire/abs_rel`` is the checkpoint monitor.
@@ -209,19 +250,26 @@ class DepthSystem(pl.LightningModule):
         # Geometry and photometric terms in float32, also under mixed precision.
         with torch.autocast(image.device.type, enabled=False):
             image32, real32, keep = image.float(), real.float(), 1.0 - mask.float()
+            cfg = self.cfg
+            cap = cfg.pe_cap
+            if cap == "auto":
+                cap = self._auto_pe_cap(image32, real32, keep, K.float(), pose, mask.float())
+                result.update(pe_cap=cap)
             photos = []
             for s, depth in enumerate(out.depth_scales):
                 warped, valid = geometry.reflection_warp(
                     image32, depth.float(), K.float(), pose["R"], pose["t"], mask.float()
                 )
-                cfg = self.cfg
                 pe = photometric_error(
                     real32, warped * keep, cfg.loss, cfg.alpha, cfg.kernel, cfg.gaussian
                 )
-                photos.append(masked_mean(pe, valid * keep))
+                photo, capped = photometric_term(pe, valid, keep, cap)
+                photos.append(photo)
                 if s == 0:
                     frac = (valid * keep).sum() / keep.sum().clamp_min(1.0)
                     result.update(warped=warped, valid=valid, valid_frac=frac)
+                    if capped is not None:
+                        result.update(capped_frac=capped)
             smooth = image32.new_zeros(())
             if self.cfg.smoothness > 0:
                 for s, disp in enumerate(out.disp_scales):
@@ -232,6 +280,34 @@ class DepthSystem(pl.LightningModule):
             loss = photometric + self.cfg.smoothness * smooth
         result.update(loss=loss, photometric=photometric, smoothness=smooth, photos=photos)
         return result
+
+    def _auto_pe_cap(
+        self,
+        image: torch.Tensor,
+        real: torch.Tensor,
+        keep: torch.Tensor,
+        K: torch.Tensor,
+        pose: Mapping[str, torch.Tensor],
+        mask: torch.Tensor,
+    ) -> torch.Tensor:
+        """``pe_cap: auto``: the batch's "no correspondence" error level, detached -> scalar.
+
+        The median photometric error of the warp with a constant depth ``max_depth`` (every
+        pixel sampled as if at infinity: the mirrored direction, no parallax) over its valid
+        non-water pixels; :data:`AUTO_PE_CAP_FALLBACK` when none is valid.
+        """
+        cfg = self.cfg
+        with torch.no_grad():
+            far = torch.full_like(image[:, :1], cfg.max_depth)
+            R, t = pose["R"].detach(), pose["t"].detach()
+            warped, valid = geometry.reflection_warp(image, far, K, R, t, mask)
+            pe = photometric_error(
+                real, warped * keep, cfg.loss, cfg.alpha, cfg.kernel, cfg.gaussian
+            )
+            sel = (valid * keep) > 0.5
+            if not bool(sel.any()):
+                return image.new_tensor(AUTO_PE_CAP_FALLBACK)
+            return pe[sel].median()
 
     def _gt_terms(self, batch: Mapping[str, Any], depths: list[torch.Tensor]) -> dict[str, Any]:
         gt = batch["depth"].float()
@@ -290,6 +366,10 @@ class DepthSystem(pl.LightningModule):
                     normal, normal.new_tensor([[0.0, 1.0, 0.0]])
                 ).mean(),
             )
+            if "capped_frac" in out:
+                values["capped_frac"] = out["capped_frac"]
+            if "pe_cap" in out:
+                values["pe_cap"] = out["pe_cap"]
             if len(out["photos"]) > 1:
                 values.update({f"photometric_s{s}": p for s, p in enumerate(out["photos"])})
         kwargs = {"on_step": on_step, "on_epoch": not on_step, "batch_size": batch_size}
