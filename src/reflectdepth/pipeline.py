@@ -434,7 +434,7 @@ class Predictor:
         the depth network was trained at (the export's ``input_size``). ``options``:
         ``runtime``, ``precision``, ``channels_last``, ``compile`` of :class:`Predictor`.
         """
-        from reflectdepth.training.export import load_networks
+        from reflectdepth.training.export import load_merged
 
         if path is None:
             default = default_weights_path()
@@ -445,13 +445,7 @@ class Predictor:
             paths = [path]
         else:
             paths = list(path)
-        networks: dict[str, torch.nn.Module] = {}
-        config: dict[str, Any] = {}
-        for p in paths:
-            nets, cfg = load_networks(p)
-            networks.update(nets)
-            if "depth" in nets or not config:
-                config = cfg
+        networks, config = load_merged(paths)
         size = network_size
         if size is None and config.get("input_size"):
             size = tuple(int(v) for v in config["input_size"])

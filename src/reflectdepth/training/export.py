@@ -52,16 +52,13 @@ def load_networks(
         raise UserError(f"{path}: {exc}") from None
 
 
-def merge_exports(path: str | os.PathLike, sources: Iterable[str | os.PathLike]) -> Path:
-    """Merge several exports (e.g. a segmentation run and a depth run) into one file.
+def load_merged(
+    sources: Iterable[str | os.PathLike],
+) -> tuple[dict[str, torch.nn.Module], dict[str, Any]]:
+    """Networks of several exports merged (later sources win for a shared network).
 
-    Later sources win for a network they share; the JSON config is that of the source holding
-    the depth network (else the first), plus ``"sources"`` listing the merged files. This is
-    how the shipped default model (``reflectdepth/weights/default``) is assembled.
+    The config returned is that of the source holding the depth network (else the first).
     """
-    sources = [Path(s) for s in sources]
-    if not sources:
-        raise UserError("merge_exports: no source exports given")
     networks: dict[str, torch.nn.Module] = {}
     config: dict[str, Any] = {}
     for source in sources:
@@ -69,6 +66,19 @@ def merge_exports(path: str | os.PathLike, sources: Iterable[str | os.PathLike])
         networks.update(nets)
         if "depth" in nets or not config:
             config = cfg
+    return networks, config
+
+
+def merge_exports(path: str | os.PathLike, sources: Iterable[str | os.PathLike]) -> Path:
+    """Merge several exports (e.g. a segmentation run and a depth run) into one file.
+
+    Networks and config as :func:`load_merged`, plus ``"sources"`` listing the merged files.
+    This is how the shipped default model (``reflectdepth/weights/default``) is assembled.
+    """
+    sources = [Path(s) for s in sources]
+    if not sources:
+        raise UserError("merge_exports: no source exports given")
+    networks, config = load_merged(sources)
     extra = {k: v for k, v in config.items() if k not in ("format", "version", "networks")}
     extra["sources"] = [str(s) for s in sources]
     return export_networks(path, networks, extra)
