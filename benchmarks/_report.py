@@ -19,8 +19,6 @@ import sys
 import time
 from pathlib import Path
 
-import torch
-
 ROOT = Path(__file__).resolve().parents[1]
 BENCHMARKS_MD = ROOT / "BENCHMARKS.md"
 #: Cores' worth of CPU used by other processes above which figures are not recorded.
@@ -43,6 +41,8 @@ def cpu_model() -> str:
 
 def machine() -> str:
     """One line: CPU model, cores, torch threads, torch version, GPU when present."""
+    import torch  # here, so torch-free benchmarks (bench_synth) can share cpu_model()
+
     gpu = ""
     if torch.cuda.is_available():
         gpu = f", GPU {torch.cuda.get_device_name(0)}"

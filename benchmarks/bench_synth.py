@@ -24,17 +24,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from reflectdepth.data.synth import render_scene, scene_seed, write_dataset
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from _report import cpu_model  # noqa: E402
 
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
+from reflectdepth.data.synth import render_scene, scene_seed, write_dataset  # noqa: E402
 
 
 def main() -> None:
