@@ -6,15 +6,12 @@ import sys
 
 import numpy as np
 import pytest
-import torch
 from PIL import Image
 
 from reflectdepth import io
 from reflectdepth.cli import build_parser, main
 from reflectdepth.errors import UserError
-from reflectdepth.networks import DepthNet, PoseNet, SegmentationNet
 from reflectdepth.pointcloud import read_ply
-from reflectdepth.training.export import export_networks
 
 COMMANDS = ["synth", "train-seg", "train-depth", "predict", "evaluate", "bench", "demo", "export"]
 
@@ -56,17 +53,8 @@ SUFFIXES = ["_depth.npy", "_depth.png", "_mask.png", ".ply", ".json", "_figure.p
 
 
 @pytest.fixture(scope="module")
-def weights(tmp_path_factory):
-    torch.manual_seed(0)
-    torch.set_num_threads(1)
-    nets = {
-        "segmentation": SegmentationNet(width=4),
-        "depth": DepthNet(width=4, init_depth=10.0),
-        "pose": PoseNet(),
-    }
-    return export_networks(
-        tmp_path_factory.mktemp("model") / "model", nets, {"input_size": [64, 32]}
-    )
+def weights(tiny_model):
+    return tiny_model
 
 
 def photo(path, mode="RGB", size=(W, H), exif=None, seed=0):

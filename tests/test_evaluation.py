@@ -6,16 +6,13 @@ import math
 
 import numpy as np
 import pytest
-import torch
 
 from reflectdepth import io
 from reflectdepth.cli import main
 from reflectdepth.errors import UserError
 from reflectdepth.evaluation import ConstantDepthPredictor, evaluate, format_tables
 from reflectdepth.metrics import DEPTH_METRIC_KEYS, SEGMENTATION_METRIC_KEYS
-from reflectdepth.networks import DepthNet, PoseNet, SegmentationNet
 from reflectdepth.pipeline import Prediction, Predictor
-from reflectdepth.training.export import export_networks
 
 W, H = 96, 64
 TOP_KEYS = {"entire", "non_reflective", "water", "segmentation", "meta"}
@@ -94,18 +91,8 @@ def dataset(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def predictor(tmp_path_factory):
-    torch.manual_seed(0)
-    torch.set_num_threads(1)
-    nets = {
-        "segmentation": SegmentationNet(width=4),
-        "depth": DepthNet(width=4, init_depth=10.0),
-        "pose": PoseNet(),
-    }
-    path = export_networks(
-        tmp_path_factory.mktemp("model") / "model", nets, {"input_size": [64, 32]}
-    )
-    return Predictor.from_weights(path)
+def predictor(tiny_model):
+    return Predictor.from_weights(tiny_model)
 
 
 def check_depth_row(row):
