@@ -270,7 +270,7 @@ def test_demo_without_a_shipped_model_says_so_and_writes_scenes(monkeypatch, tmp
 
 
 def test_demo_writes_predictions_and_metrics(weights, tmp_path):
-    from test_evaluation import write_dataset
+    from helpers import write_dataset
 
     from reflectdepth.demo import run_demo
 

@@ -203,7 +203,9 @@ def test_config_file_errors(tmp_path):
         load_config("segmentation", bad)
 
 
-@pytest.mark.parametrize("name", ["paper.yaml", "cpu.yaml", "seg_paper.yaml", "seg_cpu.yaml"])
+@pytest.mark.parametrize(
+    "name", ["paper.yaml", "cpu.yaml", "cpu_gt.yaml", "seg_paper.yaml", "seg_cpu.yaml"]
+)
 def test_shipped_configs_load(name):
     kind = "segmentation" if name.startswith("seg_") else "depth"
     cfg = load_config(kind, CONFIGS / name)
@@ -363,6 +365,52 @@ def test_gt_supervision_step_and_validation_metrics():
     water = batch["mask"] > 0.5
     # the oracle plane at unit distance is exact on the water (camera height 1 here)
     torch.testing.assert_close(completed[water], batch["depth"][water], rtol=1e-4, atol=1e-4)
+
+
+def test_gt_pose_supervision_learns_a_tilted_plane():
+    """pose_supervision=gt regresses the GT plane: a tilted target normal is approached."""
+    cfg = load_config(
+        "depth",
+        overrides={
+            **SMALL,
+            "supervision": "gt",
+            "pose_supervision": "gt",
+            "pose_optimizer": "adam",
+            "pose_lr": 1e-3,
+        },
+    )
+    system = DepthSystem(cfg)
+    assert system.pose_net is not None
+    p, r = np.radians(8.0), np.radians(2.0)
+    target = torch.tensor([-np.sin(r), np.cos(r) * np.cos(p), np.cos(r) * np.sin(p)]).float()
+    samples = [{**analytic_scene(seed=s), "plane_normal": target} for s in (3, 4)]
+
+    def error_deg() -> float:
+        system.eval()
+        with torch.no_grad():
+            out = system.shared_step(default_collate(samples))
+        assert out["pose_loss"] > 0
+        cos = (out["pose"]["normal"] * target).sum(dim=1).clamp(-1, 1)
+        return float(torch.rad2deg(torch.acos(cos)).mean())
+
+    before = error_deg()
+    _fit(system, samples, steps=30, batch_size=2)
+    after = error_deg()
+    assert before > 7.0  # the untrained head predicts the level plane
+    assert after < 0.4 * before
+
+
+def test_gt_pose_supervision_adds_the_plane_term_to_the_photometric_loss():
+    overrides = {**SMALL, "pose_supervision": "gt", "pose_weight": 0.5}
+    system = DepthSystem(load_config("depth", overrides=overrides))
+    sample = analytic_scene(seed=5)
+    p = np.radians(5.0)
+    sample["plane_normal"] = torch.tensor([0.0, np.cos(p), np.sin(p)]).float()
+    out = system.shared_step(default_collate([sample]))
+    # the untrained mirror head predicts the level plane: chord 2 sin(2.5 deg)
+    assert float(out["pose_loss"]) == pytest.approx(2 * np.sin(np.radians(2.5)), rel=1e-3)
+    expected = out["photometric"] + 1e-3 * out["smoothness"] + 0.5 * out["pose_loss"]
+    torch.testing.assert_close(out["loss"], expected)
 
 
 def test_degenerate_pose_raises_a_clear_error(monkeypatch):

@@ -757,6 +757,7 @@ class Predictor:
         pose_cfg = getattr(self.pose_net, "config", {})
         values.update(
             supervision="self",
+            pose_supervision="self",  # no GT plane at test time
             mask_source="gt",  # the mask is given in the batch (predicted or the user's)
             seg_weights=None,
             pretrained_path=None,

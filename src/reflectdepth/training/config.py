@@ -31,6 +31,8 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "depth_input": ("real", "image"),
     "mask_source": ("gt", "predicted"),
     "supervision": ("self", "gt"),
+    "pose_supervision": ("self", "gt"),
+    "pose_optimizer": ("sgd", "adam"),
     "up_mode": ("bilinear", "transpose"),
     "crop": (None, "center", "random"),
 }
@@ -136,6 +138,12 @@ class DepthConfig(CommonConfig):
     pretrained_path: str | None = None  # local torchvision resnet18 ImageNet state dict
     pose_lr: float = 1e-3  # SGD
     pose_momentum: float = 0.9
+    pose_optimizer: str = "sgd"  # "sgd" (paper) or "adam" (the GT-supervised pose)
+    # "self": the pose learns from the photometric loss only (with supervision=gt: no PoseNet,
+    # validation completes water with the oracle GT plane); "gt": the PoseNet also regresses the
+    # GT plane (chord ||n - n_gt|| + |ln d|, weight pose_weight) - synthetic supervision
+    pose_supervision: str = "self"
+    pose_weight: float = 1.0
     # water mask used for training
     mask_source: str = "gt"  # "gt" or "predicted" (frozen segmentation net, seg_weights)
     seg_weights: str | None = None

@@ -18,7 +18,10 @@ Per batch (``supervision="self"``):
 
 ``supervision="gt"`` trains the same DepthNet with the scale-invariant log loss on valid
 non-water GT pixels (the upper-bound reference); GT depth is divided by the GT plane distance
-when known so both modes predict camera-height units.
+when known so both modes predict camera-height units. ``pose_supervision="gt"`` adds a PoseNet
+that regresses the GT water plane (:meth:`DepthSystem._pose_terms`): with ``supervision="gt"``
+this is the fully synthetic-supervised model (depth and plane from the generator's ground
+truth), whose validation completes the water from the *predicted* plane.
 
 Validation logs, per epoch, the median-scaled depth metrics (DESIGN §8) for the entire image
 with plane completion (water pixels get the depth of the predicted plane; in ``gt`` mode the
@@ -185,7 +188,7 @@ class DepthSystem(pl.LightningModule):
             init_depth=config.init_depth,
         )
         self.pose_net: PoseNet | None = None
-        if config.supervision == "self":
+        if config.supervision == "self" or config.pose_supervision == "gt":
             self.pose_net = PoseNet(
                 head=config.pose,
                 output_scale=config.pose_output_scale,
@@ -247,6 +250,13 @@ class DepthSystem(pl.LightningModule):
         pose = self.pose_net(real, virtual)
         self._check_pose(pose)
         result.update(pose=pose, real=real, virtual=virtual)
+        pose_terms: dict[str, torch.Tensor] = {}
+        if self.cfg.pose_supervision == "gt":
+            pose_terms = self._pose_terms(batch, pose)
+        if self.cfg.supervision == "gt":
+            gt_terms = self._gt_terms(batch, out.depth_scales)
+            loss = gt_terms["loss"] + self.cfg.pose_weight * pose_terms["pose_loss"]
+            return {**result, **gt_terms, **pose_terms, "loss": loss}
         # Geometry and photometric terms in float32, also under mixed precision.
         with torch.autocast(image.device.type, enabled=False):
             image32, real32, keep = image.float(), real.float(), 1.0 - mask.float()
@@ -278,8 +288,27 @@ class DepthSystem(pl.LightningModule):
                 smooth = smooth / len(out.disp_scales)
             photometric = torch.stack(photos).mean()
             loss = photometric + self.cfg.smoothness * smooth
+            if pose_terms:
+                loss = loss + self.cfg.pose_weight * pose_terms["pose_loss"]
         result.update(loss=loss, photometric=photometric, smoothness=smooth, photos=photos)
-        return result
+        return {**result, **pose_terms}
+
+    def _pose_terms(
+        self, batch: Mapping[str, Any], pose: Mapping[str, torch.Tensor]
+    ) -> dict[str, torch.Tensor]:
+        """``pose_supervision="gt"``: regression of the GT water plane -> ``{"pose_loss"}``.
+
+        Per image with a known plane: the chord ``||n − n_gt||`` (≈ the angle in radians for
+        small errors, with a gradient that does not vanish at 0) plus ``|ln d|`` (the target
+        distance is 1: depth is in camera heights; 0 for the fixed-distance mirror head).
+        Mean over those images; 0 (attached) when none has a plane.
+        """
+        normal, distance = pose["normal"].float(), pose["distance"].float()
+        has = batch["has_plane"].bool()
+        per_image = (normal - batch["plane_normal"].float()).norm(dim=1)
+        per_image = per_image + distance.clamp_min(MIN_PLANE_DISTANCE).log().abs()
+        loss = per_image[has].mean() if bool(has.any()) else (normal * 0.0).sum()
+        return {"pose_loss": loss}
 
     def _auto_pe_cap(
         self,
@@ -355,16 +384,21 @@ class DepthSystem(pl.LightningModule):
         values: dict[str, torch.Tensor] = {}
         if "silog" in out:
             values["silog"] = out["silog"]
-        else:
+        if "pose_loss" in out:
+            values["pose_loss"] = out["pose_loss"]
+        if "pose" in out:
             normal = out["pose"]["normal"]
             values.update(
-                photometric=out["photos"][0],
-                smoothness=out["smoothness"],
-                valid_frac=out["valid_frac"],
                 plane_distance=out["pose"]["distance"].mean(),
                 plane_tilt_deg=_normal_error_deg(
                     normal, normal.new_tensor([[0.0, 1.0, 0.0]])
                 ).mean(),
+            )
+        if "photos" in out:
+            values.update(
+                photometric=out["photos"][0],
+                smoothness=out["smoothness"],
+                valid_frac=out["valid_frac"],
             )
             if "capped_frac" in out:
                 values["capped_frac"] = out["capped_frac"]
@@ -387,7 +421,9 @@ class DepthSystem(pl.LightningModule):
         opts: list[torch.optim.Optimizer] = [
             torch.optim.Adam(self.depth_net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         ]
-        if self.pose_net is not None:
+        if self.pose_net is not None and cfg.pose_optimizer == "adam":
+            opts.append(torch.optim.Adam(self.pose_net.parameters(), lr=cfg.pose_lr))
+        elif self.pose_net is not None:
             opts.append(
                 torch.optim.SGD(
                     self.pose_net.parameters(), lr=cfg.pose_lr, momentum=cfg.pose_momentum
@@ -438,7 +474,7 @@ class DepthSystem(pl.LightningModule):
         if batch_idx == 0 and self.cfg.num_log_images > 0:
             n = self.cfg.num_log_images
             maps = {"image": batch["image"][:n], "water_mask": out["mask"][:n]}
-            if "pose" in out:
+            if "warped" in out:
                 maps.update(warped=out["warped"][:n], valid=out["valid"][:n])
             maps.update(depth=out["depth"][:n], completed_depth=completed[:n], gt_depth=gt[:n])
             log_images(self, "val/examples", maps)

@@ -1,0 +1,40 @@
+"""Plain helpers shared by several test modules (fixtures live in conftest.py)."""
+
+import json
+
+import numpy as np
+
+from reflectdepth import io
+
+W, H = 96, 64
+
+
+def write_dataset(root, num=3, heights=True, seed=0):
+    """A tiny dataset in the DESIGN §4 layout: a wall above a level water plane."""
+    rng = np.random.default_rng(seed)
+    for sub in ("rgb", "depth", "mask", "splits"):
+        (root / sub).mkdir(parents=True, exist_ok=True)
+    cameras, names = {}, []
+    fy, cy = 0.58 * W, (H - 1) / 2
+    rows = np.arange(H, dtype=np.float64)[:, None]
+    for i in range(num):
+        name = f"s{i:02d}"
+        d = 1.5 + i
+        wall = 8.0 + 4 * i
+        depth = np.where(rows > cy, d * fy / np.maximum(rows - cy, 1e-9), wall) * np.ones((1, W))
+        depth = depth.astype(np.float32)
+        mask = np.broadcast_to(rows > cy, (H, W)).copy()
+        image = rng.integers(0, 256, (H, W, 3), dtype=np.uint8)
+        io.write_image_png(root / "rgb" / f"{name}.png", image)
+        io.write_npy(root / "depth" / f"{name}.npy", depth)
+        io.write_mask_png(root / "mask" / f"{name}.png", mask)
+        K = [[0.58 * W, 0, (W - 1) / 2], [0, fy, cy], [0, 0, 1]]
+        entry = {"K": K, "plane": {"normal": [0, 1, 0], "distance": d}}
+        if heights:
+            entry["camera_height"] = d
+        cameras[name] = entry
+        names.append(name)
+    (root / "cameras.json").write_text(json.dumps(cameras))
+    (root / "splits" / "test.txt").write_text("\n".join(names) + "\n")
+    (root / "splits" / "train.txt").write_text("")
+    return names
