@@ -1,6 +1,9 @@
 #!/usr/bin/env bash
 # Reproduce the shipped default model (`make weights`): synthetic data, the CPU-sized
-# segmentation and depth runs, then one merged export at src/reflectdepth/weights/default.*.
+# segmentation and depth runs, then one merged export at src/reflectdepth/weights/default.*
+# (float16 storage). The depth run is supervised by the generator's ground truth
+# (configs/cpu_gt.yaml: depth and water plane); configs/cpu.yaml is the paper's
+# self-supervised recipe, which does not yet beat a constant depth on these scenes.
 # Each step resumes or is skipped when its output exists, so an interrupted run continues.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -20,12 +23,13 @@ train() {  # train KIND RUN CONFIG: start, or resume an interrupted run
     fi
 }
 train train-seg "$RUNS/default_seg" configs/seg_cpu.yaml
-train train-depth "$RUNS/default_depth" configs/cpu.yaml
+train train-depth "$RUNS/default_depth" configs/cpu_gt.yaml
 
 mkdir -p src/reflectdepth/weights
 "$BIN/python" -c "
 from reflectdepth.training.export import merge_exports
 print(merge_exports('src/reflectdepth/weights/default',
-                    ['$RUNS/default_seg/model.safetensors', '$RUNS/default_depth/model.safetensors']))
+                    ['$RUNS/default_seg/model.safetensors', '$RUNS/default_depth/model.safetensors'],
+                    storage_dtype='float16'))
 "
 "$BIN/reflectdepth" evaluate --data "$DATA" --split test --json "$RUNS/default_eval.json"

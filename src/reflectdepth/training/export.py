@@ -24,18 +24,31 @@ EXPORT_FORMAT = "reflectdepth-networks"
 EXPORT_NAME = "model"
 
 
+STORAGE_DTYPES = {"float32": torch.float32, "float16": torch.float16, "bfloat16": torch.bfloat16}
+
+
 def export_networks(
     path: str | os.PathLike,
     networks: Mapping[str, torch.nn.Module],
     extra: Mapping[str, Any] | None = None,
+    storage_dtype: str = "float32",
 ) -> Path:
     """Write ``networks`` (name → module) as one safetensors file + JSON config; returns it.
 
     ``path`` is ``NAME`` or ``NAME.safetensors``; ``extra`` adds keys to the JSON config
-    (``kind``, ``input_size``, ``train_config``...).
+    (``kind``, ``input_size``, ``train_config``...). ``storage_dtype`` ``"float16"`` (or
+    ``"bfloat16"``) stores the floating-point tensors at half the size; loading copies them
+    into float32 modules, so inference still runs in float32 (the shipped model uses this).
     """
+    if storage_dtype not in STORAGE_DTYPES:
+        raise UserError(
+            f"storage_dtype must be one of {sorted(STORAGE_DTYPES)}, got {storage_dtype!r}"
+        )
     state, configs = bundle_state({k: v for k, v in networks.items() if v is not None})
+    dtype = STORAGE_DTYPES[storage_dtype]
+    state = {k: v.to(dtype) if v.is_floating_point() else v for k, v in state.items()}
     config = {"format": EXPORT_FORMAT, "version": 1, **dict(extra or {}), "networks": configs}
+    config["storage_dtype"] = storage_dtype
     return io.save_weights(path, state, config)
 
 
@@ -69,11 +82,16 @@ def load_merged(
     return networks, config
 
 
-def merge_exports(path: str | os.PathLike, sources: Iterable[str | os.PathLike]) -> Path:
+def merge_exports(
+    path: str | os.PathLike,
+    sources: Iterable[str | os.PathLike],
+    storage_dtype: str = "float32",
+) -> Path:
     """Merge several exports (e.g. a segmentation run and a depth run) into one file.
 
-    Networks and config as :func:`load_merged`, plus ``"sources"`` listing the merged files.
-    This is how the shipped default model (``reflectdepth/weights/default``) is assembled.
+    Networks and config as :func:`load_merged`, plus ``"sources"`` listing the merged files;
+    ``storage_dtype`` as in :func:`export_networks`. This is how the shipped default model
+    (``reflectdepth/weights/default``, float16 storage) is assembled.
     """
     sources = [Path(s) for s in sources]
     if not sources:
@@ -81,4 +99,5 @@ def merge_exports(path: str | os.PathLike, sources: Iterable[str | os.PathLike])
     networks, config = load_merged(sources)
     extra = {k: v for k, v in config.items() if k not in ("format", "version", "networks")}
     extra["sources"] = [str(s) for s in sources]
-    return export_networks(path, networks, extra)
+    extra.pop("storage_dtype", None)
+    return export_networks(path, networks, extra, storage_dtype)
