@@ -12,3 +12,7 @@ Modules (lower layers never import higher ones):
 """
 
 __version__ = "0.1.0"
+
+#: Scene seed of ``reflectdepth demo``. The shipped model is trained on seed 0 (``make weights``)
+#: and datasets of different seeds share no scenes, so the demo scores it on unseen scenes.
+DEMO_SEED = 2026

@@ -14,7 +14,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from reflectdepth import __version__
+from reflectdepth import DEMO_SEED, __version__
 from reflectdepth.errors import UserError
 
 
@@ -255,7 +255,11 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     p.add_argument("--weights", action="append", metavar="PATH", help="model (default: shipped)")
     p.add_argument("--device", default="cpu", help="torch device (default: cpu)")
-    p.add_argument("--seed", type=int, default=0, help="scene generator seed")
+    p.add_argument(
+        "--seed", type=int, default=DEMO_SEED,
+        help=f"scene generator seed (default: {DEMO_SEED}; the shipped model was trained on "
+        "seed 0, so the demo's scenes are unseen)",
+    )  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_demo)
 

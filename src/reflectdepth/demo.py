@@ -17,7 +17,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from reflectdepth import evaluation, io, pipeline
+from reflectdepth import DEMO_SEED, evaluation, io, pipeline
 from reflectdepth.errors import UserError
 from reflectdepth.pipeline import Predictor, save_prediction
 
@@ -44,7 +44,7 @@ def run_demo(
     size: tuple[int, int] = (256, 128),
     weights: PathLike | None = None,
     device: str = "cpu",
-    seed: int = 0,
+    seed: int = DEMO_SEED,
     network_size: tuple[int, int] | None = None,
     progress: bool = False,
     generate: Callable[..., Any] | None = None,

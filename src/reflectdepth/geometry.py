@@ -414,6 +414,35 @@ def plane_depth(
     return depth.reshape(-1, 1, height, width)
 
 
+def complete_with_plane(
+    depth: torch.Tensor,
+    water_mask: torch.Tensor,
+    normal: torch.Tensor,
+    distance: torch.Tensor,
+    K: torch.Tensor,
+    max_depth: float | None = None,
+) -> torch.Tensor:
+    """Plane depth completion (paper §III-C): water pixels get the water plane's depth.
+
+    Args:
+        depth: ``(B, 1, H, W)`` network z-depth.
+        water_mask: ``(B, 1, H, W)`` water = 1 (> 0.5; bool accepted).
+        normal, distance: ``(B, 3)``, ``(B,)`` the plane ``n·X = d`` in depth units.
+        K: ``(B, 3, 3)`` pixels.
+        max_depth: clip for rays that meet the plane just below the horizon.
+
+    Returns:
+        ``(B, 1, H, W)``: plane depth on water pixels whose ray meets the plane, the
+        network's depth elsewhere (also on water pixels at or above the horizon).
+    """
+    h, w = depth.shape[-2:]
+    plane = plane_depth(normal.to(depth.dtype), distance.to(depth.dtype), K.to(depth.dtype), h, w)
+    if max_depth is not None:
+        plane = plane.clamp(max=max_depth)
+    use_plane = (water_mask > 0.5) & (plane > 0)
+    return torch.where(use_plane, plane, depth)
+
+
 def metric_scale(distance: torch.Tensor, camera_height: float | torch.Tensor) -> torch.Tensor:
     """Factor from relative to metric depth: ``metric depth = depth · h / d``.
 

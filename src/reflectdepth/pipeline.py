@@ -712,9 +712,10 @@ class Predictor:
                 prob = F.interpolate(prob_n, size=(h, w), mode="bilinear", align_corners=False)
                 mask = prob >= self.threshold
             depth = F.interpolate(depth_n, size=(h, w), mode="bilinear", align_corners=False)
-            plane = geometry.plane_depth(normal, distance, K.float(), h, w)
-            plane = plane.clamp(max=float(getattr(depth_net, "max_depth", math.inf)))
-            completed = torch.where(mask & (plane > 0), plane, depth)
+            completed = geometry.complete_with_plane(
+                depth, mask, normal, distance, K.float(),
+                float(getattr(depth_net, "max_depth", math.inf)),
+            )  # fmt: skip
 
         out = []
         for i in range(b):

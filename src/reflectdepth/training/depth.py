@@ -41,6 +41,7 @@ import torch.nn.functional as F
 
 from reflectdepth import geometry
 from reflectdepth.errors import UserError
+from reflectdepth.geometry import complete_with_plane
 from reflectdepth.losses import edge_aware_smoothness, masked_mean, photometric_error
 from reflectdepth.metrics import DepthMetricAccumulator
 from reflectdepth.networks import DepthNet, PoseNet, networks_from_bundle
@@ -53,35 +54,6 @@ MIN_PLANE_DISTANCE = 1e-3
 #: ``pe_cap: auto`` when no pixel of the batch has a far-depth reflection sample (the plateau
 #: level measured in docs/self_supervision_findings.md).
 AUTO_PE_CAP_FALLBACK = 0.33
-
-
-def complete_with_plane(
-    depth: torch.Tensor,
-    water_mask: torch.Tensor,
-    normal: torch.Tensor,
-    distance: torch.Tensor,
-    K: torch.Tensor,
-    max_depth: float | None = None,
-) -> torch.Tensor:
-    """Plane depth completion (paper §III-C): water pixels get the water plane's depth.
-
-    Args:
-        depth: ``(B, 1, H, W)`` network z-depth.
-        water_mask: ``(B, 1, H, W)`` water = 1 (> 0.5).
-        normal, distance: ``(B, 3)``, ``(B,)`` the plane ``n·X = d`` in depth units.
-        K: ``(B, 3, 3)`` pixels.
-        max_depth: clip for rays that meet the plane just below the horizon.
-
-    Returns:
-        ``(B, 1, H, W)``: plane depth on water pixels whose ray meets the plane, the
-        network's depth elsewhere (also on water pixels at or above the horizon).
-    """
-    h, w = depth.shape[-2:]
-    plane = geometry.plane_depth(normal.to(depth.dtype), distance.to(depth.dtype), K, h, w)
-    if max_depth is not None:
-        plane = plane.clamp(max=max_depth)
-    use_plane = (water_mask > 0.5) & (plane > 0)
-    return torch.where(use_plane, plane, depth)
 
 
 def silog_loss(
