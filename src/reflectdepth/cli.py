@@ -120,7 +120,12 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
         "--refine", type=int, default=0, metavar="STEPS",
         help="test-time refinement steps on each image (self-supervised; e.g. 200)",
     )  # fmt: skip
-    p.add_argument("--refine-lr", type=float, default=None, help="refinement Adam learning rate")
+    p.add_argument(
+        "--refine-lr",
+        type=float,
+        default=None,
+        help="refinement Adam learning rate (default: 1e-5)",
+    )
     p.add_argument("--ply-stride", type=int, default=1, help="keep every N-th row/column in PLY")
     p.add_argument(
         "--runtime", choices=["torch", "onnx"], default="torch",
@@ -198,7 +203,12 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
         "--refine", type=int, default=0, metavar="STEPS",
         help="test-time refinement steps on every image (slow; compare with and without)",
     )  # fmt: skip
-    p.add_argument("--refine-lr", type=float, default=None, help="refinement Adam learning rate")
+    p.add_argument(
+        "--refine-lr",
+        type=float,
+        default=None,
+        help="refinement Adam learning rate (default: 1e-5)",
+    )
     p.add_argument(
         "--baseline", choices=["constant"], default=None,
         help="evaluate a baseline instead of a model (constant depth everywhere)",
