@@ -236,6 +236,20 @@ def test_predict_refine_runs(weights, tmp_path):
     assert json.loads((tmp_path / "o" / "lake.json").read_text())["refine_steps"] == 2
 
 
+def test_predict_precision_bf16_is_close_to_fp32_and_fp16_needs_cuda(weights, tmp_path, capsys):
+    image = photo(tmp_path / "lake.png")
+    assert predict(weights, image, "--out", tmp_path / "a") == 0
+    assert predict(weights, image, "--out", tmp_path / "b", "--precision", "bf16") == 0
+    a, b = np.load(tmp_path / "a" / "lake_depth.npy"), np.load(tmp_path / "b" / "lake_depth.npy")
+    assert a.shape == b.shape and not np.array_equal(a, b)  # bf16 really ran
+    assert float(np.median(np.abs(a - b) / a)) < 0.05
+    capsys.readouterr()
+    assert predict(weights, image, "--out", tmp_path / "c", "--precision", "fp16") == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "fp16 on CUDA only" in err[0]
+    assert not (tmp_path / "c").exists()
+
+
 def test_no_shipped_model_is_a_clear_error(monkeypatch, tmp_path, capsys):
     import reflectdepth.pipeline as pipeline
 

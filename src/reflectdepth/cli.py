@@ -81,6 +81,16 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
         "--size", type=_size, default=None, metavar="WxH",
         help="network input size (default: the size the model was trained at)",
     )  # fmt: skip
+    p.add_argument(
+        "--precision", choices=["fp32", "bf16", "fp16"], default="fp32",
+        help="network arithmetic: fp32 (default); bf16 autocast with channels-last (CPUs with "
+        "native bf16: about 2x faster, AbsRel within 0.2 %%, BENCHMARKS.md); fp16 on CUDA",
+    )  # fmt: skip
+
+
+def _model_kwargs(args: argparse.Namespace) -> dict:
+    """Predictor options from ``--precision`` (bf16/fp16 run channels-last, the measured pair)."""
+    return {"precision": args.precision, "channels_last": args.precision != "fp32"}
 
 
 def _add_predict(sub: argparse._SubParsersAction) -> None:
@@ -155,7 +165,7 @@ def _run_predict(args: argparse.Namespace) -> int:
         read_mask(args.mask)  # an unreadable mask fails before anything is written
     files = pipeline.find_images(args.inputs)
     predictor = pipeline.Predictor.from_weights(
-        args.weights, args.device, args.size, runtime=args.runtime
+        args.weights, args.device, args.size, runtime=args.runtime, **_model_kwargs(args)
     )
     single = len(files) == 1
 
@@ -234,7 +244,9 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     else:
         from reflectdepth.pipeline import Predictor
 
-        predictor = Predictor.from_weights(args.weights, args.device, args.size)
+        predictor = Predictor.from_weights(
+            args.weights, args.device, args.size, **_model_kwargs(args)
+        )
     split = None if args.split == "all" else args.split
     result = evaluation.evaluate(
         predictor, args.data, split, gt_mask=args.gt_mask, gt_plane=args.gt_plane,
