@@ -557,3 +557,16 @@ def test_entry_points_write_config_checkpoints_and_exports(dataset, tmp_path):
     mask = torch.zeros(1, 1, 32, 64)
     with torch.no_grad():
         torch.testing.assert_close(nets["depth"](image, mask).depth, system(image, mask))
+
+
+def test_init_weights_starts_from_an_export_and_rejects_a_mismatch(tiny_model, tmp_path):
+    from reflectdepth.training.export import load_networks
+
+    nets, _ = load_networks(tiny_model)
+    overrides = {**SMALL, "width": 4, "init_weights": str(tiny_model)}
+    system = DepthSystem(load_config("depth", overrides=overrides))
+    for name, net in (("depth", system.depth_net), ("pose", system.pose_net)):
+        for key, value in nets[name].state_dict().items():
+            assert torch.equal(net.state_dict()[key], value), (name, key)
+    with pytest.raises(UserError, match="init_weights: .*depth network does not match"):
+        DepthSystem(load_config("depth", overrides={**overrides, "width": 8}))

@@ -147,6 +147,9 @@ class DepthConfig(CommonConfig):
     # water mask used for training
     mask_source: str = "gt"  # "gt" or "predicted" (frozen segmentation net, seg_weights)
     seg_weights: str | None = None
+    # start from an exported model's DepthNet (and PoseNet when it has one), e.g. the shipped
+    # src/reflectdepth/weights/default.safetensors or RUN/model.safetensors: fine-tuning
+    init_weights: str | None = None
     seg_threshold: float = 0.5
     # evaluation
     max_eval_depth: float = 120.0  # metres; GT beyond is invalid (paper)
