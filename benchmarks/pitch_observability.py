@@ -18,46 +18,22 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import time
+from pathlib import Path
 
 import torch
 
-from reflectdepth import geometry
 from reflectdepth.data import WaterSceneDataset
-from reflectdepth.losses import photometric_error
 
-
-def normal_from_angles(pitch_deg: torch.Tensor, roll_deg: torch.Tensor) -> torch.Tensor:
-    """``(N, 3)`` normals in the PoseNet ``mirror`` convention (positive pitch: looking down)."""
-    p, r = torch.deg2rad(pitch_deg), torch.deg2rad(roll_deg)
-    return torch.stack([-torch.sin(r), torch.cos(r) * torch.cos(p), torch.cos(r) * torch.sin(p)], 1)
-
-
-def pose_scores(image, mask, K, normals, inv_depth, loss, tau, chunk=32):
-    """``(P,)`` score of each normal ``(P, 3)`` for one image ``(1, 3, H, W)`` (module doc)."""
-    h, w = image.shape[-2:]
-    keep = 1.0 - mask
-    R, t = geometry.mirror_pose(normals, torch.ones_like(normals[:, 0]))
-    pairs = [(i, k) for i in range(len(normals)) for k in range(len(inv_depth))]
-    best = torch.full((len(normals), h, w), math.inf)
-    for start in range(0, len(pairs), chunk):
-        idx = pairs[start : start + chunk]
-        b, pi = len(idx), torch.tensor([i for i, _ in idx])
-        depth = (1.0 / inv_depth[[k for _, k in idx]]).reshape(b, 1, 1, 1).expand(b, 1, h, w)
-        warped, valid = geometry.reflection_warp(
-            image.expand(b, -1, -1, -1),
-            depth.contiguous(),
-            K.expand(b, -1, -1),
-            R[pi],
-            t[pi],
-            mask.expand(b, -1, -1, -1),
-        )
-        pe = photometric_error(image.expand(b, -1, -1, -1) * keep, warped * keep, loss)
-        pe = torch.where((valid * keep) > 0.5, pe, math.inf)[:, 0]
-        for j, i in enumerate(pi.tolist()):
-            best[i] = torch.minimum(best[i], pe[j])
-    keep2 = keep[0, 0]
-    return (best.clamp(max=tau) * keep2).sum(dim=(1, 2)) / keep2.sum().clamp_min(1.0)
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from plane_sweep import (  # noqa: E402
+    SweepConfig,
+    cost_volume,
+    inverse_depths,
+    normal_from_angles,
+    pose_score,
+)
 
 
 def main() -> None:
@@ -77,7 +53,8 @@ def main() -> None:
     w, h = (int(v) for v in args.size.split("x"))
     lo, hi, step = (float(v) for v in args.offsets.split(":"))
     offsets = torch.arange(lo, hi + 1e-9, step)
-    inv = torch.linspace(1 / 100.0, 1 / 0.5, args.depths)
+    cfg = SweepConfig(loss=args.loss, tau=args.tau, num_depths=args.depths)
+    inv = inverse_depths(cfg)  # uniform in 1/z over [0.5, 100] camera heights
     ds = WaterSceneDataset(args.data, split=args.split, size=(w, h))
     stride = max(1, len(ds) // args.num)
     rows, t0 = [], time.time()
@@ -89,9 +66,8 @@ def main() -> None:
         normals = normal_from_angles(pitch + offsets, torch.full_like(offsets, roll))
         mask = (s["mask"][None] > 0.5).float()
         with torch.no_grad():
-            sc = pose_scores(
-                s["image"][None], mask, s["K"][None], normals, inv, args.loss, args.tau
-            )
+            cost = cost_volume(s["image"][None], mask, s["K"][None], normals, inv, cfg)
+            sc = pose_score(cost, mask, args.tau)
         arg = float(offsets[int(sc.argmin())])
         rows.append(
             {"scene": s["name"], "pitch_deg": pitch, "argmin_offset": arg, "scores": sc.tolist()}

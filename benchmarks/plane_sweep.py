@@ -277,7 +277,8 @@ def main() -> None:
         err = (depth[0][sel] - gt[sel]).abs() / gt[sel]
         print(
             f"{s['name']} {dt:5.2f}s normal error {ang:5.2f} deg, confident "
-            f"{float(sel.sum()) / max(1, int(nonwater.sum())):.2f} of non-water GT pixels, AbsRel median "
+            f"{float(sel.sum()) / max(1, int(nonwater.sum())):.2f} of non-water GT pixels, "
+            "AbsRel median "
             f"{float(err.median()) if sel.any() else float('nan'):.3f}, within 25 % "
             f"{float((err < 0.25).float().mean()) if sel.any() else float('nan'):.3f}"
         )

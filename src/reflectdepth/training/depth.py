@@ -188,11 +188,10 @@ class DepthSystem(pl.LightningModule):
         """
         from reflectdepth.training.export import load_networks
 
-        source = path
-        nets, _ = load_networks(source)
+        nets, _ = load_networks(path)
         targets = {"depth": self.depth_net, "pose": self.pose_net}
         if "depth" not in nets:
-            raise UserError(f"init_weights: {source} holds no depth network")
+            raise UserError(f"init_weights: {path} holds no depth network")
         for name, net in targets.items():
             if net is None or name not in nets:
                 continue
@@ -201,7 +200,7 @@ class DepthSystem(pl.LightningModule):
             except RuntimeError as exc:
                 first = str(exc).strip().splitlines()[0]
                 raise UserError(
-                    f"init_weights: {source}: its {name} network does not match this config "
+                    f"init_weights: {path}: its {name} network does not match this config "
                     f"(width, pose head, ...): {first}"
                 ) from None
 
