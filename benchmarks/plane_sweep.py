@@ -69,8 +69,7 @@ class SweepConfig:
 
 def normal_from_angles(pitch_deg: torch.Tensor, roll_deg: torch.Tensor) -> torch.Tensor:
     """Unit plane normal ``(N, 3)`` from pitch/roll ``(N,)`` degrees (PoseNet mirror head)."""
-    p, r = torch.deg2rad(pitch_deg), torch.deg2rad(roll_deg)
-    return torch.stack([-torch.sin(r), torch.cos(r) * torch.cos(p), torch.cos(r) * torch.sin(p)], 1)
+    return geometry.normal_from_pitch_roll(torch.deg2rad(pitch_deg), torch.deg2rad(roll_deg))
 
 
 def inverse_depths(cfg: SweepConfig, dtype: torch.dtype = torch.float32) -> torch.Tensor:

@@ -563,3 +563,19 @@ def test_device_agnostic_on_meta_tensors():
     ]
     assert all(x.device == meta for x in outputs)
     assert outputs[2].shape == (2, 1, 6, 8) and outputs[3].shape == (2, 3, 6, 8)
+
+
+def test_normal_from_pitch_roll_rotates_the_level_normal():
+    from kornia.geometry.conversions import axis_angle_to_rotation_matrix
+
+    pitch = torch.tensor([0.0, 0.2, -0.1, 0.05])
+    roll = torch.tensor([0.0, 0.0, 0.04, -0.03])
+    n = G.normal_from_pitch_roll(pitch, roll)
+    rz = axis_angle_to_rotation_matrix(torch.stack([0 * roll, 0 * roll, roll], 1))
+    # a right-handed rotation about +x takes +y towards +z: positive pitch tilts n forward
+    rx = axis_angle_to_rotation_matrix(torch.stack([pitch, 0 * pitch, 0 * pitch], 1))
+    level = torch.tensor([0.0, 1.0, 0.0]).expand(4, 3)[..., None]
+    torch.testing.assert_close(n, (rx @ rz @ level)[..., 0], rtol=0, atol=1e-6)
+    torch.testing.assert_close(n.norm(dim=1), torch.ones(4))
+    with pytest.raises(ValueError):
+        G.normal_from_pitch_roll(pitch, roll[:2])

@@ -345,6 +345,26 @@ def mirror_pose(normal: torch.Tensor, distance: torch.Tensor) -> tuple[torch.Ten
     return R, t
 
 
+def normal_from_pitch_roll(pitch: torch.Tensor, roll: torch.Tensor) -> torch.Tensor:
+    """Unit water-plane normal from the camera's pitch and roll (radians) -> ``(B, 3)``.
+
+    ``n = (-sin roll, cos roll · cos pitch, cos roll · sin pitch)``: the level normal
+    ``(0, 1, 0)`` rotated by ``roll`` about z, then by ``pitch`` about x. Positive pitch =
+    camera looking down (the normal tilts forward, +z), the PoseNet ``mirror`` head's
+    convention.
+
+    Args:
+        pitch, roll: ``(B,)`` radians.
+    """
+    sizes: dict[str, int] = {}
+    _check("pitch", pitch, ("B",), sizes)
+    _check("roll", roll, ("B",), sizes)
+    return torch.stack(
+        [-torch.sin(roll), torch.cos(roll) * torch.cos(pitch), torch.cos(roll) * torch.sin(pitch)],
+        dim=1,
+    )
+
+
 def plane_from_pose(R: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Water plane of a (free) pose ``T_virtual_real``: the perpendicular bisector of the real
     and virtual camera centres.

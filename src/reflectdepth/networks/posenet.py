@@ -196,17 +196,9 @@ class PoseNet(nn.Module):
         """Unit plane normal (B, 3) from unbounded ``(pitch, roll)`` outputs (B, 2).
 
         ``pitch = max_angle * tanh(raw[:, 0])`` (positive: camera looking down, the normal
-        tilts forward, +z) and ``roll = max_angle * tanh(raw[:, 1])``;
-        ``n = (-sin roll, cos roll cos pitch, cos roll sin pitch)`` — the level normal
-        ``(0, 1, 0)`` rotated by ``roll`` about z, then ``pitch`` about x.
+        tilts forward, +z) and ``roll = max_angle * tanh(raw[:, 1])``, then
+        :func:`reflectdepth.geometry.normal_from_pitch_roll`.
         """
         pitch = self.max_angle * torch.tanh(raw_angles[:, 0])
         roll = self.max_angle * torch.tanh(raw_angles[:, 1])
-        return torch.stack(
-            [
-                -torch.sin(roll),
-                torch.cos(roll) * torch.cos(pitch),
-                torch.cos(roll) * torch.sin(pitch),
-            ],
-            dim=1,
-        )
+        return geometry.normal_from_pitch_roll(pitch, roll)
