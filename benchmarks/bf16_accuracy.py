@@ -25,6 +25,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import _report  # noqa: E402
+import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 MAX_CHANGE = 0.01
@@ -45,26 +46,45 @@ def evaluate(weights: list[str] | None, data: Path, split: str, limit: int | Non
     times = {k: 0.0 for k in predictors}
     dataset = WaterSceneDataset(data, split=split)
     n = len(dataset) if limit is None else min(limit, len(dataset))
-    worst = 0.0
+    worst = {"all": 0.0, "network, non-water": 0.0, "plane, water (same mask)": 0.0}
+    flips, rels = [], []
+    normal_deg = 0.0
     for i in range(n):
         sample = dataset[i]
         image = image_to_uint8(sample["image"])
         mask = sample["mask"][0].numpy() > 0.5 if use_gt_mask else None
         gt = sample["depth"][None].float()
-        depths = {}
+        preds = {}
         for name, predictor in predictors.items():
             t0 = time.perf_counter()
-            pred = predictor.predict(image, K=sample["K"].double().numpy(), mask=mask)
+            preds[name] = predictor.predict(image, K=sample["K"].double().numpy(), mask=mask)
             times[name] += time.perf_counter() - t0
-            depths[name] = torch.from_numpy(pred.depth)[None, None]
-            acc[name].update(depths[name], gt)
-        ref = depths["fp32"]
-        valid = ref > 0
-        worst = max(worst, float(((depths["bf16"] - ref).abs() / ref)[valid].max()))
+            acc[name].update(torch.from_numpy(preds[name].depth)[None, None], gt)
+        a, b = preds["fp32"], preds["bf16"]
+        same = a.mask == b.mask
+        flips.append(float((~same).mean()))
+        cos = float(np.clip(a.normal @ b.normal, -1.0, 1.0))
+        normal_deg = max(normal_deg, float(np.degrees(np.arccos(cos))))
+        for key, ref, other, where in (
+            ("all", a.depth, b.depth, np.ones_like(same)),
+            ("network, non-water", a.network_depth, b.network_depth, ~a.mask & same),
+            ("plane, water (same mask)", a.depth, b.depth, a.mask & same),
+        ):
+            keep = where & (ref > 0)
+            if keep.any():
+                rel = np.abs(other[keep] - ref[keep]) / ref[keep]
+                worst[key] = max(worst[key], float(rel.max()))
+                if key == "all":
+                    rels.append(rel.astype(np.float32))
     out = {k: a.compute() for k, a in acc.items()}
     change = out["bf16"]["abs_rel"] / out["fp32"]["abs_rel"] - 1.0
     return {"metrics": out, "abs_rel_change": change, "images": n, "gt_mask": use_gt_mask,
-            "max_pixel_rel_diff": worst, "seconds": times}  # fmt: skip
+            "max_pixel_rel_diff": worst["all"], "max_pixel_rel_diff_by_region": worst,
+            "pixel_rel_diff_percentiles": {
+                str(q): float(np.percentile(np.concatenate(rels), q)) for q in (50, 99, 99.9)},
+            "mask_flip_fraction_mean": float(np.mean(flips)),
+            "mask_flip_fraction_max": float(np.max(flips)), "max_normal_diff_deg": normal_deg,
+            "seconds": times}  # fmt: skip
 
 
 def main() -> int:
@@ -103,6 +123,13 @@ def main() -> int:
         f"difference {result['max_pixel_rel_diff']:.3g}; {result['images']} images, "
         f"{'GT' if result['gt_mask'] else 'predicted'} masks; weights "
         f"{args.weights or 'shipped'}; data {args.data or 'generated synthetic scenes'}."
+        "\n\nWhere the largest per-pixel differences are: "
+        + "; ".join(f"{k} {v:.3g}" for k, v in result["max_pixel_rel_diff_by_region"].items())
+        + "; percentiles of the per-pixel relative difference over all pixels: "
+        + ", ".join(f"{q}th {v:.2g}" for q, v in result["pixel_rel_diff_percentiles"].items())
+        + f"; water-mask pixels that flip: {100 * result['mask_flip_fraction_mean']:.3f} % "
+        f"on average, at most {100 * result['mask_flip_fraction_max']:.3f} % of an image; "
+        f"largest plane-normal difference {result['max_normal_diff_deg']:.3f}°."
     )
     print(f"{_report.command()}\n{_report.machine()}\n{text}")
     if not args.no_record:

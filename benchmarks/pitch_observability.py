@@ -10,7 +10,8 @@ score would have a clear minimum at offset 0.
 
     python benchmarks/pitch_observability.py --data data/synth --num 12
 
-Prints one row per scene and the mean curve; ``--json`` writes them.
+Prints one row per scene, the mean curve and the mean matched inverse depth per offset
+(:func:`matched_inverse_depth`); ``--json`` writes them.
 """
 
 from __future__ import annotations
@@ -34,6 +35,17 @@ from plane_sweep import (  # noqa: E402
     normal_from_angles,
     pose_score,
 )
+
+
+def matched_inverse_depth(
+    cost: torch.Tensor, mask: torch.Tensor, inv: torch.Tensor, tau: float
+) -> torch.Tensor:
+    """``(P,)`` mean winner-take-all ``1/z`` (camera heights⁻¹) over the non-water pixels whose
+    best cost is below ``tau``, for costs ``(P, D, H, W)``: how near a per-pixel depth must
+    make the scene under each pose (a "far prior" would prefer the pose where it is lowest)."""
+    best, k = cost.min(dim=1)
+    matched = ((best < tau) & (mask[0, 0] < 0.5)).to(cost.dtype)
+    return (inv[k] * matched).sum(dim=(1, 2)) / matched.sum(dim=(1, 2)).clamp_min(1.0)
 
 
 def main() -> None:
@@ -68,14 +80,18 @@ def main() -> None:
         with torch.no_grad():
             cost = cost_volume(s["image"][None], mask, s["K"][None], normals, inv, cfg)
             sc = pose_score(cost, mask, args.tau)
+            far = matched_inverse_depth(cost, mask, inv, args.tau)
         arg = float(offsets[int(sc.argmin())])
         rows.append(
-            {"scene": s["name"], "pitch_deg": pitch, "argmin_offset": arg, "scores": sc.tolist()}
+            {"scene": s["name"], "pitch_deg": pitch, "argmin_offset": arg, "scores": sc.tolist(),
+             "matched_inverse_depth": far.tolist()}
         )
         print(f"{s['name']:<14} {pitch:5.1f}  {arg:+6.0f}  " + " ".join(f"{v:6.3f}" for v in sc))
     mean = torch.tensor([r["scores"] for r in rows]).mean(0)
+    mean_far = torch.tensor([r["matched_inverse_depth"] for r in rows]).mean(0)
     hit = sum(abs(r["argmin_offset"]) <= step for r in rows)
     print(f"{'mean':<14} {'':5}  {'':6}  " + " ".join(f"{v:6.3f}" for v in mean))
+    print(f"{'mean 1/z':<14} {'':5}  {'':6}  " + " ".join(f"{v:6.3f}" for v in mean_far))
     print(
         f"argmin within ±{step:g}° of the GT pitch: {hit}/{len(rows)};"
         f" score range of the mean curve {float(mean.max() - mean.min()):.4f}"
@@ -88,6 +104,7 @@ def main() -> None:
                     "offsets": offsets.tolist(),
                     "rows": rows,
                     "mean": mean.tolist(),
+                    "mean_matched_inverse_depth": mean_far.tolist(),
                     "args": vars(args),
                 },
                 f,

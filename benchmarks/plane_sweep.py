@@ -252,6 +252,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     cfg = SweepConfig()
     ds = WaterSceneDataset(args.data, split=args.split, size=(256, 128))
+    totals: dict[str, list[float]] = {}
     for i in range(0, args.num * args.stride, args.stride):
         s = ds[i]
         img, m, K = s["image"][None], (s["mask"][None] > 0.5).float(), s["K"][None]
@@ -274,13 +275,42 @@ def main() -> None:
         sel = conf[0] & (gt > 0)
         nonwater = (m[0, 0] < 0.5) & (gt > 0)
         err = (depth[0][sel] - gt[sel]).abs() / gt[sel]
+        protocol = paper_protocol(depth[0], conf[0], gt, nonwater)
+        for key, value in protocol.items():
+            totals.setdefault(key, []).append(value)
         print(
             f"{s['name']} {dt:5.2f}s normal error {ang:5.2f} deg, confident "
             f"{float(sel.sum()) / max(1, int(nonwater.sum())):.2f} of non-water GT pixels, "
             "AbsRel median "
             f"{float(err.median()) if sel.any() else float('nan'):.3f}, within 25 % "
-            f"{float((err < 0.25).float().mean()) if sel.any() else float('nan'):.3f}"
+            f"{float((err < 0.25).float().mean()) if sel.any() else float('nan'):.3f}; "
+            + ", ".join(f"{k} {v:.3f}" for k, v in protocol.items())
         )
+    print(
+        f"mean over {len(totals['constant'])} scenes of the paper-protocol AbsRel "
+        "(median-scaled, non-water): " + ", ".join(
+            f"{k} {sum(v) / len(v):.3f}" for k, v in totals.items() if v
+        )
+    )
+
+
+def paper_protocol(
+    depth: torch.Tensor, confident: torch.Tensor, gt: torch.Tensor, nonwater: torch.Tensor
+) -> dict[str, float]:
+    """Median-scaled AbsRel (DESIGN.md §8) of the sweep's depth ``(H, W)`` on the non-water GT
+    pixels: ``wta_confident`` on its confident pixels only, ``wta_filled`` on all of them (the
+    unconfident ones get the median confident depth), and ``constant`` for comparison."""
+    from reflectdepth.metrics import depth_metrics
+
+    def abs_rel(pred: torch.Tensor, valid: torch.Tensor) -> float:
+        return float(depth_metrics(pred[None, None], gt[None, None], valid[None, None])["abs_rel"])
+
+    both = confident & nonwater
+    out = {"constant": abs_rel(torch.ones_like(gt), nonwater)}
+    if int(both.sum()) >= 50:
+        filled = torch.where(confident, depth, depth[both].median())
+        out.update(wta_confident=abs_rel(depth, both), wta_filled=abs_rel(filled, nonwater))
+    return out
 
 
 if __name__ == "__main__":

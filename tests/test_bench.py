@@ -222,3 +222,34 @@ def test_reexec_applies_the_tunables_in_a_real_process():
         assert proc.stdout.split("\n")[:2] == [runtime.GLIBC_MALLOC_TUNABLES, "tunables"]
     else:
         assert proc.stdout.strip() == "no exec"
+
+
+# ------------------------------------------------------------------- precision="auto" set-up
+
+X86_PLAIN = "processor\t: 0\nflags\t\t: fpu sse2 avx2 avx512f avx512bw avx512vl\n"
+X86_BF16 = "processor\t: 0\nflags\t\t: fpu sse2 avx2 avx512f avx512bw avx512_bf16 amx_bf16\n"
+ARM_BF16 = "processor\t: 0\nFeatures\t: fp asimd sve bf16 i8mm\n"
+
+
+def test_cpu_flags_parse_x86_and_arm_cpuinfo():
+    assert "avx512_bf16" in runtime.cpu_flags(X86_BF16)
+    assert "bf16" in runtime.cpu_flags(ARM_BF16)
+    assert runtime.cpu_flags("model name : something\n") == set()
+
+
+def test_native_bf16_needs_the_cpu_flag_not_only_onednn():
+    # AVX-512 without BF16: oneDNN would emulate bf16 (slower), so "auto" must stay fp32
+    assert not runtime.native_bf16("cpu", cpuinfo=X86_PLAIN)
+    onednn = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    assert runtime.native_bf16("cpu", cpuinfo=X86_BF16) == onednn
+    assert not runtime.native_bf16("meta")
+
+
+def test_auto_precision_resolves_per_device_and_runtime():
+    from reflectdepth.pipeline import resolve_precision
+
+    expected = "bf16" if runtime.native_bf16("cpu") else "fp32"
+    assert resolve_precision("auto", "cpu") == expected
+    assert resolve_precision("auto", "cpu", runtime="onnx") == "fp32"  # onnx runs fp32 graphs
+    assert resolve_precision("fp32", "cpu") == "fp32"
+    assert resolve_precision("bf16", "cpu", runtime="onnx") == "bf16"  # explicit: passed through

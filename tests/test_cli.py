@@ -237,12 +237,20 @@ def test_predict_refine_runs(weights, tmp_path):
 
 
 def test_predict_precision_bf16_is_close_to_fp32_and_fp16_needs_cuda(weights, tmp_path, capsys):
+    from reflectdepth.pipeline import resolve_precision
+
     image = photo(tmp_path / "lake.png")
-    assert predict(weights, image, "--out", tmp_path / "a") == 0
+    assert predict(weights, image, "--out", tmp_path / "a", "--precision", "fp32") == 0
     assert predict(weights, image, "--out", tmp_path / "b", "--precision", "bf16") == 0
     a, b = np.load(tmp_path / "a" / "lake_depth.npy"), np.load(tmp_path / "b" / "lake_depth.npy")
     assert a.shape == b.shape and not np.array_equal(a, b)  # bf16 really ran
     assert float(np.median(np.abs(a - b) / a)) < 0.05
+    # the default is "auto": bf16 on CPUs with native bf16, else fp32; NAME.json says which
+    assert predict(weights, image, "--out", tmp_path / "d") == 0
+    used = json.loads((tmp_path / "d" / "lake.json").read_text())["model"]["precision"]
+    assert used == resolve_precision("auto", "cpu")
+    d = np.load(tmp_path / "d" / "lake_depth.npy")
+    assert np.array_equal(d, b if used == "bf16" else a)
     capsys.readouterr()
     assert predict(weights, image, "--out", tmp_path / "c", "--precision", "fp16") == 1
     err = capsys.readouterr().err.strip().splitlines()

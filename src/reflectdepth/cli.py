@@ -68,7 +68,7 @@ def _positive_float(name: str, value: float | None) -> None:
         raise UserError(f"{name} must be a positive number, got {value}")
 
 
-def _add_model_args(p: argparse.ArgumentParser) -> None:
+def _add_model_args(p: argparse.ArgumentParser, precision: str = "fp32") -> None:
     p.add_argument(
         "--weights",
         action="append",
@@ -82,15 +82,21 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
         help="network input size (default: the size the model was trained at)",
     )  # fmt: skip
     p.add_argument(
-        "--precision", choices=["fp32", "bf16", "fp16"], default="fp32",
-        help="network arithmetic: fp32 (default); bf16 autocast with channels-last (CPUs with "
-        "native bf16: about 2x faster, AbsRel within 0.2 %%, BENCHMARKS.md); fp16 on CUDA",
+        "--precision", choices=["auto", "fp32", "bf16", "fp16"], default=precision,
+        help=f"network arithmetic (default: {precision}): fp32; bf16 autocast with "
+        "channels-last (CPUs with native bf16: about 2x faster, AbsRel within 0.2 %%, "
+        "BENCHMARKS.md); fp16 on CUDA; auto = bf16 where the CPU or GPU has native bf16, "
+        "else fp32",
     )  # fmt: skip
 
 
 def _model_kwargs(args: argparse.Namespace) -> dict:
-    """Predictor options from ``--precision`` (bf16/fp16 run channels-last, the measured pair)."""
-    return {"precision": args.precision, "channels_last": args.precision != "fp32"}
+    """Predictor options from ``--precision`` (bf16/fp16 run channels-last, the measured pair;
+    ``auto`` resolved for ``--device`` and ``--runtime`` first)."""
+    from reflectdepth.pipeline import resolve_precision
+
+    precision = resolve_precision(args.precision, args.device, getattr(args, "runtime", "torch"))
+    return {"precision": precision, "channels_last": precision != "fp32"}
 
 
 def _add_predict(sub: argparse._SubParsersAction) -> None:
@@ -106,7 +112,7 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("inputs", nargs="+", metavar="IMAGE|DIR", help="image files and/or folders")
     p.add_argument("--out", required=True, help="output folder (created if missing)")
-    _add_model_args(p)
+    _add_model_args(p, precision="auto")
     p.add_argument(
         "--mask", help="water mask overriding the segmentation (a file used for every image, "
         "or a folder holding NAME.png per image); water = nonzero",

@@ -58,6 +58,9 @@ MIN_SIDE = 32
 DEFAULT_THRESHOLD = 0.5
 RUNTIMES = ("torch", "onnx")
 PRECISIONS = ("fp32", "bf16", "fp16")
+#: ``precision="auto"``: bf16 where the device has native bf16 (and the torch runtime runs
+#: the networks), else fp32 -- :func:`resolve_precision`.
+AUTO_PRECISION = "auto"
 DEFAULT_WEIGHTS = "weights/default.safetensors"
 #: Default DepthNet Adam learning rate of ``--refine``. Measured on the first 20 test scenes
 #: from the shipped model (BENCHMARKS.md): 50 steps at 1e-5 lower the entire-image AbsRel
@@ -349,6 +352,21 @@ def resolve_device(device: str | torch.device) -> torch.device:
     return dev
 
 
+def resolve_precision(precision: str, device: str | torch.device, runtime: str = "torch") -> str:
+    """The network arithmetic that ``precision`` means on ``device``.
+
+    ``"auto"`` is ``"bf16"`` when the device has native bf16 (:func:`runtime.native_bf16`:
+    AVX512-BF16/AMX or Arm BF16 CPUs, bf16-capable GPUs) and the torch runtime runs the
+    networks, else ``"fp32"``. bf16 passed the accuracy gate on the shipped model (AbsRel
+    +0.18 %, BENCHMARKS.md "bf16 accuracy gate") at half the time. Other values pass through.
+    """
+    if precision != AUTO_PRECISION:
+        return precision
+    from reflectdepth.runtime import native_bf16
+
+    return "bf16" if runtime == "torch" and native_bf16(resolve_device(device)) else "fp32"
+
+
 class Predictor:
     """Image → :class:`Prediction` with the three networks (see the module docstring).
 
@@ -365,8 +383,10 @@ class Predictor:
         device: torch device.
         runtime: ``"torch"`` or ``"onnx"`` (the networks exported in memory and run by
             onnxruntime, :mod:`reflectdepth.runtime`; refinement still uses torch).
-        precision: ``"fp32"``, ``"bf16"`` (autocast; CPUs with native bf16, recent GPUs) or
-            ``"fp16"`` (CUDA autocast) for the network forwards; geometry stays float32.
+        precision: ``"fp32"``, ``"bf16"`` (autocast; CPUs with native bf16, recent GPUs),
+            ``"fp16"`` (CUDA autocast) for the network forwards, or ``"auto"``
+            (:func:`resolve_precision`); geometry stays float32. ``self.precision`` is the
+            resolved value.
         channels_last: run the networks in the channels-last memory format.
         compile: ``torch.compile`` the networks (inductor with freezing; the first call of
             each input size compiles, seconds to minutes).
@@ -411,10 +431,11 @@ class Predictor:
         self.source = [str(s) for s in source]
         if runtime not in RUNTIMES:
             raise UserError(f"--runtime must be one of {', '.join(RUNTIMES)}, got {runtime!r}")
+        precision = resolve_precision(precision, self.device, runtime)
         if precision not in PRECISIONS or (precision == "fp16" and self.device.type != "cuda"):
             raise UserError(
-                f"precision must be one of {', '.join(PRECISIONS)} (fp16 on CUDA only), "
-                f"got {precision!r} on {self.device}"
+                f"precision must be one of {', '.join(PRECISIONS)} or {AUTO_PRECISION} "
+                f"(fp16 on CUDA only), got {precision!r} on {self.device}"
             )
         self.runtime, self.precision = runtime, precision
         self.channels_last, self.compile = bool(channels_last), bool(compile)

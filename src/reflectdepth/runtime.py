@@ -159,6 +159,47 @@ def allocator_state(environ: Mapping[str, str] | None = None) -> dict[str, str |
 # onnxruntime
 
 
+#: CPU feature flags (``/proc/cpuinfo``) of native bf16 matrix arithmetic: x86 AVX512-BF16 or
+#: AMX, Arm's BF16 extension.
+NATIVE_BF16_FLAGS = frozenset({"avx512_bf16", "amx_bf16", "bf16"})
+
+
+def cpu_flags(cpuinfo: str | None = None) -> set[str]:
+    """Feature flags of the first CPU in ``/proc/cpuinfo`` (x86 ``flags``, Arm ``Features``);
+    empty where that file does not exist (macOS, Windows)."""
+    if cpuinfo is None:
+        try:
+            with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+                cpuinfo = f.read()
+        except OSError:
+            return set()
+    for line in cpuinfo.splitlines():
+        key, _, value = line.partition(":")
+        if key.strip() in ("flags", "Features"):
+            return set(value.split())
+    return set()
+
+
+def native_bf16(device: torch.device | str = "cpu", cpuinfo: str | None = None) -> bool:
+    """Whether bf16 autocast runs on native bf16 hardware on ``device``.
+
+    CUDA: ``torch.cuda.is_bf16_supported()``. CPU: a flag of :data:`NATIVE_BF16_FLAGS` *and*
+    oneDNN's bf16 support. oneDNN alone is not enough: it also reports bf16 on AVX-512 CPUs
+    without BF16, where bf16 is emulated and can be slower than fp32.
+    """
+    import torch
+
+    device = torch.device(device)
+    if device.type == "cuda":
+        return bool(torch.cuda.is_available() and torch.cuda.is_bf16_supported())
+    if device.type != "cpu" or not cpu_flags(cpuinfo) & NATIVE_BF16_FLAGS:
+        return False
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
 def _import_ort() -> Any:
     try:
         import onnxruntime

@@ -1,0 +1,63 @@
+"""Markdown table of the loss ablation written by ``benchmarks/ablation.sh``.
+
+    python benchmarks/ablation_table.py runs/ablation
+
+Reads ``RUNS/constant.json`` and ``RUNS/<loss>_<pose>/eval.json`` (``reflectdepth evaluate``
+output) and prints AbsRel and δ<1.25 for the entire image, the non-reflective region and the
+water, with predicted masks and with the GT mask (oracle rows), plus each row's AbsRel
+relative to the constant baseline on the entire image (issue 4 asks for ≤ 0.6).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+LOSSES = ("passim+l1", "ssim+l1", "l1")
+POSES = ("mirror", "free")
+REGIONS = ("entire", "non_reflective", "water")
+
+
+def _cells(result: dict, key: str | None) -> list[str]:
+    block = result if key is None else result.get(key)
+    if block is None:
+        return ["—"] * (2 * len(REGIONS))
+    return [f"{block[r][m]:.3f}" for r in REGIONS for m in ("abs_rel", "a1")]
+
+
+def table(runs: Path) -> str:
+    const = json.loads((runs / "constant.json").read_text())
+    base = const["entire"]["abs_rel"]
+    head = ["model", "masks"] + [f"{r} {m}" for r in REGIONS for m in ("AbsRel", "δ<1.25")]
+    head.append("entire / constant")
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines.append(
+        "| constant depth (median-scaled) | — | " + " | ".join(_cells(const, None)) + " | 1.00 |"
+    )
+    for loss in LOSSES:
+        for pose in POSES:
+            path = runs / f"{loss}_{pose}" / "eval.json"
+            if not path.exists():
+                lines.append(f"| {loss}, {pose} | (not run) |" + " |" * (len(head) - 2))
+                continue
+            res = json.loads(path.read_text())
+            for key, masks in ((None, "predicted"), ("oracle_gt_mask", "GT")):
+                block = res if key is None else res[key]
+                ratio = block["entire"]["abs_rel"] / base
+                lines.append(
+                    f"| {loss}, {pose} | {masks} | "
+                    + " | ".join(_cells(res, key))
+                    + f" | {ratio:.2f} |"
+                )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", type=Path, nargs="?", default=Path("runs/ablation"))
+    print(table(parser.parse_args().runs))
+
+
+if __name__ == "__main__":
+    main()
