@@ -10,6 +10,7 @@ width: 16
 batch_size: 4
 num_workers: 1
 hflip: 0.5
+photometric_aug: 0.8  # colour/tone/blur/noise/JPEG variants as network input
 lr: 2.0e-4
 max_epochs: 8
 lr_step_epochs: 6

@@ -3,6 +3,7 @@
 size: [256, 128]
 width: 16
 batch_size: 8
+photometric_aug: 0.8  # colour/tone/blur/noise/JPEG variants as network input
 num_workers: 1
 lr: 1.0e-3
 max_epochs: 8

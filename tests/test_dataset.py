@@ -296,6 +296,30 @@ def test_hflip_updates_K_and_plane(tmp_path):
     assert s["plane_normal"][1:].tolist() == pytest.approx(plain["plane_normal"][1:].tolist())
 
 
+def test_photometric_augmentation_changes_only_the_network_input(tmp_path):
+    from reflectdepth.data.augment import photometric_augment
+
+    _marker_dataset(tmp_path)
+    plain = WaterSceneDataset(tmp_path)[0]
+    assert "image_aug" not in plain
+    torch.manual_seed(0)
+    s = WaterSceneDataset(tmp_path, photometric=1.0)[0]
+    for key in ("image", "depth", "mask", "K", "plane_normal"):
+        torch.testing.assert_close(s[key], plain[key])  # geometry and the clean image intact
+    aug = s["image_aug"]
+    assert aug.shape == plain["image"].shape and aug.dtype == torch.float32
+    assert 0.0 <= float(aug.min()) and float(aug.max()) <= 1.0
+    assert float((aug - plain["image"]).abs().max()) > 0.02  # (a black frame, one bright blob)
+    # a global transform: the marker (the brightest spot) stays where it was
+    np.testing.assert_allclose(_marker_location(aug), _marker_location(plain["image"]), atol=1.0)
+    torch.manual_seed(0)
+    first = photometric_augment(plain["image"])
+    torch.manual_seed(0)
+    torch.testing.assert_close(photometric_augment(plain["image"]), first)  # seeded
+    with pytest.raises(UserError, match="photometric"):
+        WaterSceneDataset(tmp_path, photometric=2.0)
+
+
 # ------------------------------------------------------------------------------ splits
 
 

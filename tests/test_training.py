@@ -570,3 +570,42 @@ def test_init_weights_starts_from_an_export_and_rejects_a_mismatch(tiny_model, t
             assert torch.equal(net.state_dict()[key], value), (name, key)
     with pytest.raises(UserError, match="init_weights: .*depth network does not match"):
         DepthSystem(load_config("depth", overrides={**overrides, "width": 8}))
+
+
+# ----------------------------------------------------------------------------- augmentation
+
+
+def test_networks_see_the_augmented_image_and_the_loss_the_clean_one():
+    batch = default_collate([analytic_scene(seed=3), analytic_scene(seed=4)])
+    pl.seed_everything(0, verbose=False)
+    system = DepthSystem(load_config("depth", overrides=SMALL))
+    seen = {}
+    system.depth_net.register_forward_hook(lambda m, args, out: seen.update(depth=args[0]))
+    system.pose_net.register_forward_hook(lambda m, args, out: seen.update(pose=args[0]))
+    with torch.no_grad():
+        clean = system.shared_step(batch)
+        assert seen["depth"] is batch["image"]
+        aug = {**batch, "image_aug": 1.0 - batch["image"]}  # a drastic "augmentation"
+        out = system.shared_step(aug)
+    assert seen["depth"] is aug["image_aug"]
+    keep = 1.0 - out["mask"]
+    torch.testing.assert_close(seen["pose"], aug["image_aug"] * keep)  # PoseNet's I_real
+    # the loss compares the CLEAN photo with its reflection warped by the new depth
+    torch.testing.assert_close(out["real"], batch["image"] * keep)
+    pe = photometric_error(batch["image"] * keep, out["warped"] * keep, "passim+l1", 0.75, 5)
+    torch.testing.assert_close(out["photometric"], masked_mean(pe, out["valid"] * keep))
+    assert not torch.equal(out["depth"], clean["depth"])  # the nets did get the other input
+
+
+def test_photometric_aug_config_reaches_the_training_dataset_only(dataset):
+    from reflectdepth.training.run import build_datamodule
+
+    cfg = load_config("depth", overrides={**SMALL, "photometric_aug": 1.0, "size": [64, 32]})
+    dm = build_datamodule(cfg, dataset)
+    dm.setup("fit")
+    train, val = dm.datasets["train"][0], dm.datasets["val"][0]
+    assert "image_aug" in train and "image_aug" not in val
+    assert train["image_aug"].shape == train["image"].shape
+    assert not torch.equal(train["image_aug"], train["image"])
+    with pytest.raises(UserError, match="photometric_aug"):
+        load_config("depth", overrides={"photometric_aug": 1.5})

@@ -1,10 +1,11 @@
 """Lightning DataModule over :class:`~reflectdepth.data.dataset.WaterSceneDataset`.
 
 Train, validation and test loaders for one dataset folder. Only the training set is
-augmented (``crop="random"`` becomes a centre crop for validation/test, and ``hflip`` is off
-there). Worker processes persist between epochs when ``num_workers > 0``; memory is pinned
-only when CUDA is available. Batches are the dataset's sample dicts collated by PyTorch's
-default collate (tensors stacked along a new batch dim, ``"name"`` a list of str).
+augmented (``crop="random"`` becomes a centre crop for validation/test, and ``hflip`` and
+``photometric`` are off there). Worker processes persist between epochs when
+``num_workers > 0``; memory is pinned only when CUDA is available. Batches are the
+dataset's sample dicts collated by PyTorch's default collate (tensors stacked along a new
+batch dim, ``"name"`` a list of str).
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ class WaterSceneDataModule(pl.LightningDataModule):
         train_split, val_split, test_split: split names or list files (see the dataset).
         crop: ``None``, ``"center"`` or ``"random"`` (random for training only).
         hflip: left-right flip probability for training.
+        photometric: probability of a photometric variant (``"image_aug"``) for training.
         dataset_kwargs: other :class:`WaterSceneDataset` arguments (``depth_scale``,
             ``max_depth``, ``default_fov``, ``skip_bad``, ``test_fraction``, ``seed``,
             ``require_depth``, ``require_mask``, ``dirs``).
@@ -51,6 +53,7 @@ class WaterSceneDataModule(pl.LightningDataModule):
         test_split: str | None = "test",
         crop: str | None = None,
         hflip: float = 0.0,
+        photometric: float = 0.0,
         **dataset_kwargs: Any,
     ) -> None:
         super().__init__()
@@ -65,7 +68,7 @@ class WaterSceneDataModule(pl.LightningDataModule):
         self.size = parse_size(size)
         self.batch_size, self.num_workers = int(batch_size), int(num_workers)
         self.splits = {"train": train_split, "val": val_split, "test": test_split}
-        self.crop, self.hflip = crop, hflip
+        self.crop, self.hflip, self.photometric = crop, hflip, photometric
         self.dataset_kwargs: Mapping[str, Any] = dataset_kwargs
         self.datasets: dict[str, WaterSceneDataset] = {}
         self.save_hyperparameters()
@@ -80,6 +83,7 @@ class WaterSceneDataModule(pl.LightningDataModule):
                 size=self.size,
                 crop=crop,
                 hflip=self.hflip if train else 0.0,
+                photometric=self.photometric if train else 0.0,
                 **self.dataset_kwargs,
             )
         return self.datasets[stage]

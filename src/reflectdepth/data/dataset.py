@@ -14,6 +14,7 @@ Layout (folder names configurable through ``dirs``)::
 A sample is a dict (the batch schema, written once here)::
 
     "image"          float32 (3, H, W) RGB in [0, 1]
+    "image_aug"      float32 (3, H, W) photometric variant (only with ``photometric > 0``)
     "depth"          float32 (1, H, W) z-depth, 0 = invalid (all 0 when has_depth is False)
     "mask"           float32 (1, H, W) water = 1, else 0 (all 0 when has_mask is False)
     "K"              float32 (3, 3) intrinsics of this (resized/cropped/flipped) image, pixels
@@ -38,6 +39,8 @@ output depth is one of the input depths (invalid pixels never blend into valid o
 "flying pixels" at edges) and masks stay binary. With ``crop="center"|"random"`` the image is
 first scaled uniformly to cover ``size`` and then cropped (the crop shifts ``cx, cy``).
 ``hflip`` mirrors left-right with that probability (``cx' = W - 1 - cx``, ``n_x' = -n_x``).
+``photometric`` adds ``"image_aug"``, a colour/tone/blur/noise/JPEG variant for the networks'
+input (:mod:`reflectdepth.data.augment`), with that probability (else the clean image).
 
 Files are checked when the dataset is built, from their headers only (existence, format,
 sizes of rgb/depth/mask agree, cameras.json entries): a bad sample raises a
@@ -66,6 +69,7 @@ import torch.nn.functional as F
 from torch.utils.data import Dataset
 
 from reflectdepth import geometry, io
+from reflectdepth.data.augment import photometric_augment
 from reflectdepth.errors import UserError
 
 __all__ = [
@@ -262,6 +266,9 @@ class WaterSceneDataset(Dataset):
         crop: ``None`` resizes to ``size`` directly (aspect may change; K stays exact);
             ``"center"`` / ``"random"`` scale uniformly to cover ``size``, then crop.
         hflip: probability of a left-right flip (augmentation; 0 = never).
+        photometric: probability of a photometric variant of the image, stored as
+            ``"image_aug"`` beside the clean ``"image"`` (:mod:`reflectdepth.data.augment`;
+            0 = no ``"image_aug"`` key).
         depth_scale: 16-bit PNG depth holds ``metres * depth_scale``.
         max_depth: depth beyond this is set invalid (``None`` keeps all).
         default_fov: horizontal FOV in degrees for samples without K (``None``: 0.58·W focal).
@@ -280,6 +287,7 @@ class WaterSceneDataset(Dataset):
         *,
         crop: str | None = None,
         hflip: float = 0.0,
+        photometric: float = 0.0,
         depth_scale: float = 256.0,
         max_depth: float | None = None,
         default_fov: float | None = None,
@@ -300,6 +308,8 @@ class WaterSceneDataset(Dataset):
             raise UserError("crop needs a size (W, H)")
         if not 0.0 <= hflip <= 1.0:
             raise UserError(f"hflip must be a probability in [0, 1], got {hflip}")
+        if not 0.0 <= photometric <= 1.0:
+            raise UserError(f"photometric must be a probability in [0, 1], got {photometric}")
         if not (depth_scale > 0 and math.isfinite(depth_scale)):
             raise UserError(f"depth_scale must be a positive number, got {depth_scale}")
         if default_fov is not None and not 0.0 < default_fov < 180.0:
@@ -307,7 +317,7 @@ class WaterSceneDataset(Dataset):
         unknown = set(dirs or {}) - set(DEFAULT_DIRS)
         if unknown:
             raise UserError(f"dirs: unknown keys {sorted(unknown)} (expected rgb, depth, mask)")
-        self.crop, self.hflip = crop, float(hflip)
+        self.crop, self.hflip, self.photometric = crop, float(hflip), float(photometric)
         self.depth_scale, self.max_depth = float(depth_scale), max_depth
         self.default_fov, self.skip_bad = default_fov, skip_bad
         self.require_depth, self.require_mask = require_depth, require_mask
@@ -556,6 +566,10 @@ class WaterSceneDataset(Dataset):
                 sample = crop_sample(sample, left, top, out_w, out_h)
         if self.hflip > 0 and float(torch.rand(())) < self.hflip:
             sample = hflip_sample(sample)
+        if self.photometric > 0:  # every sample gets the key, so batches collate
+            augment = float(torch.rand(())) < self.photometric
+            image = sample["image"]
+            sample["image_aug"] = photometric_augment(image) if augment else image
         return sample
 
 

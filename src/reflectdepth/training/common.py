@@ -31,6 +31,13 @@ def build_adam(params: Iterable[torch.nn.Parameter], cfg: Any) -> Any:
     return opt
 
 
+def network_input(batch: Mapping[str, Any]) -> torch.Tensor:
+    """The image the networks see, ``(B, 3, H, W)``: the photometric variant ``"image_aug"``
+    when the dataset made one (``photometric_aug > 0``), else ``"image"``. Losses that
+    compare the photo with itself (the reflection warp) keep using ``"image"``."""
+    return batch.get("image_aug", batch["image"])
+
+
 def check_finite(value: torch.Tensor, what: str, step: int, hint: str = "") -> None:
     """Raise ``FloatingPointError`` naming ``what`` and the step if ``value`` has NaN/inf."""
     if not bool(torch.isfinite(value).all()):

@@ -50,6 +50,9 @@ class CommonConfig:
     val_split: str = "test"
     crop: str | None = None  # None (resize to size), "center" or "random" (training only)
     hflip: float = 0.0  # probability of a left-right flip of training samples
+    # probability of a colour/tone/blur/noise/JPEG variant as the networks' training input
+    # (reflectdepth.data.augment; the photometric loss keeps the clean image)
+    photometric_aug: float = 0.0
     # network
     width: int = 64
     up_mode: str = "bilinear"
@@ -92,8 +95,11 @@ class CommonConfig:
         for key in positive:
             if getattr(self, key) < 1:
                 raise UserError(f"config {key}={getattr(self, key)}: must be >= 1")
-        if not 0.0 <= self.hflip <= 1.0:
-            raise UserError(f"config hflip={self.hflip}: must be a probability in [0, 1]")
+        for key in ("hflip", "photometric_aug"):
+            if not 0.0 <= getattr(self, key) <= 1.0:
+                raise UserError(
+                    f"config {key}={getattr(self, key)}: must be a probability in [0, 1]"
+                )
         if not self.lr > 0:
             raise UserError(f"config lr={self.lr}: must be > 0")
         if self.max_epochs < 1 and self.max_steps < 1:

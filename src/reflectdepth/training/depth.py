@@ -45,7 +45,12 @@ from reflectdepth.geometry import complete_with_plane
 from reflectdepth.losses import edge_aware_smoothness, masked_mean, photometric_error
 from reflectdepth.metrics import DepthMetricAccumulator
 from reflectdepth.networks import DepthNet, PoseNet, networks_from_bundle
-from reflectdepth.training.common import check_finite, log_images, reduce_depth_accumulator
+from reflectdepth.training.common import (
+    check_finite,
+    log_images,
+    network_input,
+    reduce_depth_accumulator,
+)
 from reflectdepth.training.config import DepthConfig, config_to_dict, load_config
 
 REGIONS = ("entire", "non_reflective", "water")
@@ -215,7 +220,7 @@ class DepthSystem(pl.LightningModule):
         if self.seg_net is None:
             return (batch["mask"] > 0.5).to(batch["image"].dtype)
         with torch.no_grad():
-            prob = self.seg_net(batch["image"]).prob
+            prob = self.seg_net(network_input(batch)).prob
         return (prob >= self.cfg.seg_threshold).to(batch["image"].dtype)
 
     def forward(self, image: torch.Tensor, water_mask: torch.Tensor) -> torch.Tensor:
@@ -238,14 +243,18 @@ class DepthSystem(pl.LightningModule):
     def shared_step(self, batch: Mapping[str, Any]) -> dict[str, Any]:
         """Forward pass and loss terms of one batch (train and validation alike)."""
         image, K = batch["image"], batch["K"]
+        seen = network_input(batch)  # the networks' input; the loss below uses the clean image
         mask = self.water_mask(batch)
-        out = self.depth_net(image, mask)
+        out = self.depth_net(seen, mask)
         result: dict[str, Any] = {"mask": mask, "depth": out.depth.float()}
         if self.pose_net is None:
             return {**result, **self._gt_terms(batch, out.depth_scales)}
         real = image * (1.0 - mask)
         virtual = geometry.flip_vertical(image, K)
-        pose = self.pose_net(real, virtual)
+        if seen is image:
+            pose = self.pose_net(real, virtual)
+        else:
+            pose = self.pose_net(seen * (1.0 - mask), geometry.flip_vertical(seen, K))
         self._check_pose(pose)
         result.update(pose=pose, real=real, virtual=virtual)
         pose_terms: dict[str, torch.Tensor] = {}

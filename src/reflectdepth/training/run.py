@@ -161,6 +161,7 @@ def build_datamodule(cfg: CommonConfig, data_dir: str | os.PathLike) -> WaterSce
         val_split=cfg.val_split,
         crop=cfg.crop,
         hflip=cfg.hflip,
+        photometric=cfg.photometric_aug,
         require_depth=needs_depth,
         require_mask=needs_mask,
     )

@@ -22,6 +22,7 @@ from reflectdepth.training.common import (
     build_adam,
     check_finite,
     log_images,
+    network_input,
     reduce_segmentation_accumulator,
 )
 from reflectdepth.training.config import SegConfig, config_to_dict, load_config
@@ -54,7 +55,7 @@ class SegmentationSystem(pl.LightningModule):
 
     def shared_step(self, batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
         """Prediction and Dice loss of one batch (train and validation alike)."""
-        out = self.net(batch["image"])
+        out = self.net(network_input(batch))
         prob = out.prob.float()
         loss = dice_loss(prob, batch["mask"].float(), eps=self.cfg.dice_eps)
         return {"loss": loss, "prob": prob}
