@@ -5,12 +5,14 @@
 Reads ``RUNS/constant.json`` and ``RUNS/<loss>_<pose>/eval.json`` (``reflectdepth evaluate``
 output) and prints AbsRel and δ<1.25 for the entire image, the non-reflective region and the
 water, with predicted masks and with the GT mask (oracle rows), plus each row's AbsRel
-relative to the constant baseline on the entire image (issue 4 asks for ≤ 0.6).
+relative to the constant baseline on the entire image (issue 4 asks for ≤ 0.6), and the
+plane-normal error of the run's last validation (its CSV log; the first 80 test images).
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 from pathlib import Path
 
@@ -26,15 +28,25 @@ def _cells(result: dict, key: str | None) -> list[str]:
     return [f"{block[r][m]:.3f}" for r in REGIONS for m in ("abs_rel", "a1")]
 
 
+def last_logged(run: Path, key: str) -> float | None:
+    """The last value of ``key`` in the run's Lightning CSV log (``None`` when never logged)."""
+    value = None
+    for path in sorted(run.glob("csv/version_*/metrics.csv")):
+        with path.open(newline="") as f:
+            for row in csv.DictReader(f):
+                if row.get(key):
+                    value = float(row[key])
+    return value
+
+
 def table(runs: Path) -> str:
     const = json.loads((runs / "constant.json").read_text())
     base = const["entire"]["abs_rel"]
     head = ["model", "masks"] + [f"{r} {m}" for r in REGIONS for m in ("AbsRel", "δ<1.25")]
-    head.append("entire / constant")
+    head += ["entire / constant", "normal error °"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    lines.append(
-        "| constant depth (median-scaled) | — | " + " | ".join(_cells(const, None)) + " | 1.00 |"
-    )
+    cells = " | ".join(_cells(const, None))
+    lines.append(f"| constant depth (median-scaled) | — | {cells} | 1.00 | — |")
     for loss in LOSSES:
         for pose in POSES:
             path = runs / f"{loss}_{pose}" / "eval.json"
@@ -42,13 +54,14 @@ def table(runs: Path) -> str:
                 lines.append(f"| {loss}, {pose} | (not run) |" + " |" * (len(head) - 2))
                 continue
             res = json.loads(path.read_text())
+            normal = last_logged(path.parent, "val/normal_error_deg")
+            normal_cell = "—" if normal is None else f"{normal:.1f}"
             for key, masks in ((None, "predicted"), ("oracle_gt_mask", "GT")):
                 block = res if key is None else res[key]
                 ratio = block["entire"]["abs_rel"] / base
+                cells = " | ".join(_cells(res, key))
                 lines.append(
-                    f"| {loss}, {pose} | {masks} | "
-                    + " | ".join(_cells(res, key))
-                    + f" | {ratio:.2f} |"
+                    f"| {loss}, {pose} | {masks} | {cells} | {ratio:.2f} | {normal_cell} |"
                 )
     return "\n".join(lines)
 

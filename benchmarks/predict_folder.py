@@ -32,7 +32,7 @@ import _report  # noqa: E402
 import numpy as np  # noqa: E402
 
 OPTIONS = {
-    "fp32 (default)": {},
+    "fp32 (Predictor default)": {},
     "channels_last": {"channels_last": True},
     "bf16": {"precision": "bf16"},
     "bf16 + channels_last": {"precision": "bf16", "channels_last": True},
@@ -86,19 +86,26 @@ def in_process(weights: Path, images: list[np.ndarray], net_size: tuple[int, int
 
 
 def cli_runs(weights: Path, folder: Path, out: Path, num: int) -> list:
+    from reflectdepth.pipeline import resolve_precision
+
     rows = []
     for allocator in ("tunables", "system"):
-        for runtime in ("torch", "onnx"):
+        for runtime, precision in (("torch", "auto"), ("torch", "fp32"), ("onnx", "auto")):
             env = {k: v for k, v in os.environ.items() if k not in ("GLIBC_TUNABLES",)}
             env.pop("_REFLECTDEPTH_ALLOCATOR_APPLIED", None)
             env["REFLECTDEPTH_ALLOCATOR"] = allocator
+            tag = f"{allocator}-{runtime}-{precision}"
             cmd = [sys.executable, "-m", "reflectdepth", "predict", str(folder), "--out",
-                   str(out / f"{allocator}-{runtime}"), "--weights", str(weights),
-                   "--runtime", runtime, "--no-progress"]  # fmt: skip
+                   str(out / tag), "--weights", str(weights), "--runtime", runtime,
+                   "--precision", precision, "--no-progress"]  # fmt: skip
             t0 = time.perf_counter()
             subprocess.run(cmd, env=env, check=True, capture_output=True)
             wall = time.perf_counter() - t0
-            rows.append([allocator, runtime, num, f"{wall:.1f}", f"{wall / num * 1e3:.0f}"])
+            used = resolve_precision(precision, "cpu", runtime)
+            label = f"{precision} (= {used})" if precision == "auto" else precision
+            rows.append(
+                [allocator, runtime, label, num, f"{wall:.1f}", f"{wall / num * 1e3:.0f}"]
+            )
             print(rows[-1], file=sys.stderr, flush=True)
     return rows
 
@@ -132,8 +139,13 @@ def main() -> int:
     text = _report.table(["network size", "Predictor option", "ms / frame", "ms / frame, batch 4"],
                          rows)  # fmt: skip
     if cli:
-        text += "\n\n`reflectdepth predict DIR --out OUT` in a fresh process (wall time):\n\n"
-        text += _report.table(["allocator", "runtime", "images", "wall s", "ms / image"], cli)
+        text += (
+            "\n\n`reflectdepth predict DIR --out OUT` in a fresh process (wall time; "
+            "`--precision auto` is the command's default):\n\n"
+        )
+        text += _report.table(
+            ["allocator", "runtime", "--precision", "images", "wall s", "ms / image"], cli
+        )
     print(f"{_report.command()}\n{_report.machine()}\nother load {other:.2f} cores\n{text}")
     if not args.no_record:
         body = (
