@@ -3,7 +3,9 @@
 # segmentation and depth runs, then one merged export at src/reflectdepth/weights/default.*
 # (float16 storage). The depth run is supervised by the generator's ground truth
 # (configs/cpu_gt.yaml: depth and water plane); configs/cpu.yaml is the paper's
-# self-supervised recipe, which does not yet beat a constant depth on these scenes.
+# self-supervised recipe, which does not yet beat a constant depth on these scenes. Both
+# default-model configs train on photometric variants of the photos (photometric_aug: 0.8),
+# for robustness to photos and renderers that are not our generator.
 # Each step resumes or is skipped when its output exists, so an interrupted run continues.
 set -euo pipefail
 cd "$(dirname "$0")/.."
