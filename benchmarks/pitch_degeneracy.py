@@ -30,13 +30,16 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import time
+from pathlib import Path
 
 import torch
 
-from reflectdepth import geometry
 from reflectdepth.data import WaterSceneDataset
-from reflectdepth.metrics import depth_metrics
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from plane_sweep import angles_from_normal, median_scaled_abs_rel, normal_from_angles  # noqa: E402
 
 
 def reflection_pixels(
@@ -81,12 +84,6 @@ def epipolar_residual(
     return (reached - target).norm(dim=1), s, too_far
 
 
-def _abs_rel(pred: torch.Tensor, gt: torch.Tensor) -> float:
-    """Median-scaled AbsRel (DESIGN.md §8) of ``(N,)`` depths against ``(N,)`` GT."""
-    ones = torch.ones(1, len(gt), dtype=torch.bool)
-    return float(depth_metrics(pred.float()[None], gt.float()[None], ones)["abs_rel"])
-
-
 def _nanmean(values: list[float]) -> float:
     """Mean over the scenes where the value is defined (NaN: every pixel "too far")."""
     kept = [v for v in values if not math.isnan(v)]
@@ -95,10 +92,9 @@ def _nanmean(values: list[float]) -> float:
 
 def rotate_normal(n: torch.Tensor, pitch_deg: float, roll_deg: float) -> torch.Tensor:
     """The GT normal with its pitch and roll shifted by the given offsets (degrees)."""
-    pitch = math.atan2(float(n[2]), float(n[1])) + math.radians(pitch_deg)
-    roll = math.asin(-float(n[0])) + math.radians(roll_deg)
-    out = geometry.normal_from_pitch_roll(torch.tensor([pitch]), torch.tensor([roll]))[0]
-    return out.to(n.dtype)
+    pitch, roll = angles_from_normal(n)
+    out = normal_from_angles(torch.tensor([pitch + pitch_deg]), torch.tensor([roll + roll_deg]))
+    return out[0].to(n.dtype)
 
 
 def scene_rows(sample: dict, offsets: list[tuple[str, float]]) -> list[dict]:
@@ -130,11 +126,11 @@ def scene_rows(sample: dict, offsets: list[tuple[str, float]]) -> list[dict]:
         n_hat = rotate_normal(n, off if axis == "pitch" else 0.0, off if axis == "roll" else 0.0)
         res, s, too_far = epipolar_residual(r, target, K, n_hat, d, s_range)
         ok = ~too_far
-        implied = _abs_rel(s[ok], zgt[ok]) if int(ok.sum()) >= 10 else float("nan")
+        implied = median_scaled_abs_rel(s[ok], zgt[ok]) if int(ok.sum()) >= 10 else float("nan")
         nr = rays[water] @ n_hat
         plane = torch.where(nr > 1e-9, d / nr.clamp_min(1e-9), torch.zeros_like(nr))
         keep = plane > 0
-        water_abs_rel = _abs_rel(plane[keep], z[water][keep])
+        water_abs_rel = median_scaled_abs_rel(plane[keep], z[water][keep])
         rows.append(
             {
                 "axis": axis,

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -30,6 +29,7 @@ from reflectdepth.data import WaterSceneDataset
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from plane_sweep import (  # noqa: E402
     SweepConfig,
+    angles_from_normal,
     cost_volume,
     inverse_depths,
     normal_from_angles,
@@ -74,7 +74,7 @@ def main() -> None:
     for i in range(0, stride * args.num, stride):
         s = ds[i]
         n = s["plane_normal"].float()
-        pitch, roll = math.degrees(math.atan2(n[2], n[1])), math.degrees(math.asin(-n[0]))
+        pitch, roll = angles_from_normal(n)
         normals = normal_from_angles(pitch + offsets, torch.full_like(offsets, roll))
         mask = (s["mask"][None] > 0.5).float()
         with torch.no_grad():

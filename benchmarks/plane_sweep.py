@@ -72,6 +72,22 @@ def normal_from_angles(pitch_deg: torch.Tensor, roll_deg: torch.Tensor) -> torch
     return geometry.normal_from_pitch_roll(torch.deg2rad(pitch_deg), torch.deg2rad(roll_deg))
 
 
+def angles_from_normal(normal: torch.Tensor) -> tuple[float, float]:
+    """``(pitch, roll)`` degrees of a unit normal ``(3,)``: the inverse of
+    :func:`normal_from_angles`."""
+    n = normal.double()
+    return math.degrees(math.atan2(n[2], n[1])), math.degrees(math.asin(-n[0]))
+
+
+def median_scaled_abs_rel(pred: torch.Tensor, gt: torch.Tensor) -> float:
+    """AbsRel of the paper's protocol (median scaling, DESIGN.md §8) of depths ``(N,)``
+    against GT ``(N,)`` (a selection of one image's pixels)."""
+    from reflectdepth.metrics import depth_metrics
+
+    valid = torch.ones(1, len(gt), dtype=torch.bool)
+    return float(depth_metrics(pred.float()[None], gt.float()[None], valid)["abs_rel"])
+
+
 def inverse_depths(cfg: SweepConfig, dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """``(D,)`` hypotheses ``1/z``, uniform from ``1/max_depth`` to ``1/min_depth``."""
     return torch.linspace(1.0 / cfg.max_depth, 1.0 / cfg.min_depth, cfg.num_depths, dtype=dtype)
@@ -300,16 +316,14 @@ def paper_protocol(
     """Median-scaled AbsRel (DESIGN.md §8) of the sweep's depth ``(H, W)`` on the non-water GT
     pixels: ``wta_confident`` on its confident pixels only, ``wta_filled`` on all of them (the
     unconfident ones get the median confident depth), and ``constant`` for comparison."""
-    from reflectdepth.metrics import depth_metrics
-
-    def abs_rel(pred: torch.Tensor, valid: torch.Tensor) -> float:
-        return float(depth_metrics(pred[None, None], gt[None, None], valid[None, None])["abs_rel"])
-
     both = confident & nonwater
-    out = {"constant": abs_rel(torch.ones_like(gt), nonwater)}
+    out = {"constant": median_scaled_abs_rel(torch.ones_like(gt[nonwater]), gt[nonwater])}
     if int(both.sum()) >= 50:
         filled = torch.where(confident, depth, depth[both].median())
-        out.update(wta_confident=abs_rel(depth, both), wta_filled=abs_rel(filled, nonwater))
+        out.update(
+            wta_confident=median_scaled_abs_rel(depth[both], gt[both]),
+            wta_filled=median_scaled_abs_rel(filled[nonwater], gt[nonwater]),
+        )
     return out
 
 

@@ -249,14 +249,11 @@ class DepthSystem(pl.LightningModule):
         result: dict[str, Any] = {"mask": mask, "depth": out.depth.float()}
         if self.pose_net is None:
             return {**result, **self._gt_terms(batch, out.depth_scales)}
-        real = image * (1.0 - mask)
-        virtual = geometry.flip_vertical(image, K)
-        if seen is image:
-            pose = self.pose_net(real, virtual)
-        else:
-            pose = self.pose_net(seen * (1.0 - mask), geometry.flip_vertical(seen, K))
+        real = image * (1.0 - mask)  # the loss's I_real: always the clean photo
+        seen_real = real if seen is image else seen * (1.0 - mask)
+        pose = self.pose_net(seen_real, geometry.flip_vertical(seen, K))
         self._check_pose(pose)
-        result.update(pose=pose, real=real, virtual=virtual)
+        result.update(pose=pose, real=real)
         pose_terms: dict[str, torch.Tensor] = {}
         if self.cfg.pose_supervision == "gt":
             pose_terms = self._pose_terms(batch, pose)
