@@ -579,3 +579,68 @@ def test_normal_from_pitch_roll_rotates_the_level_normal():
     torch.testing.assert_close(n.norm(dim=1), torch.ones(4))
     with pytest.raises(ValueError):
         G.normal_from_pitch_roll(pitch, roll[:2])
+
+
+# ----------------------------------------------------------------------------- visibility
+
+
+def _board_scene(pitch_deg: float, board_x: tuple[float, float], h: int = 96, w: int = 128):
+    """A wall at z = 20 and a board at z = 6 (x in ``board_x``, 1.5 m above to 0.5 m below the
+    camera), 2 m above the water; returns depth, K, n, d, the above-water pixels and the
+    analytic occlusion: the segment from the virtual centre ``C_v = 2dn`` to a wall point
+    crosses the board."""
+    K = G.default_intrinsics(w, h)
+    n = G.normal_from_pitch_roll(torch.tensor([math.radians(pitch_deg)]), torch.tensor([0.0]))
+    d = torch.tensor([2.0])
+    rays = G.backproject(torch.ones(1, 1, h, w), K)[0]  # (3, H, W), unit z
+    x0, x1, y0, y1, zb, zw = board_x[0], board_x[1], -1.5, 0.5, 6.0, 20.0
+    on_board = (rays[0] * zb >= x0) & (rays[0] * zb <= x1) & (rays[1] * zb >= y0)
+    on_board &= rays[1] * zb <= y1
+    depth = torch.where(on_board, torch.tensor(zb), torch.tensor(zw))[None, None]
+    X = rays * depth[0]
+    above = (torch.einsum("c,chw->hw", n[0], X) < d[0])[None, None]
+    c_v = 2 * d[0] * n[0]
+    s = (zb - c_v[2]) / (X[2] - c_v[2])
+    P = c_v[:, None, None] + s * (X - c_v[:, None, None])
+    crosses = (s > 0) & (s < 1) & (P[0] >= x0) & (P[0] <= x1) & (P[1] >= y0) & (P[1] <= y1)
+    occluded = (crosses & ~on_board)[None, None]
+    return depth, K, n, d, above, occluded
+
+
+@pytest.mark.parametrize("pitch", [0.0, 8.0])
+def test_reflection_visibility_matches_the_board_shadow(pitch):
+    """The z-buffer finds exactly the wall points the board hides from the virtual camera
+    (away from a 2-pixel band around the shadow's outline), in a batch of two boards."""
+    scenes = [_board_scene(pitch, (-1.0, 0.5)), _board_scene(pitch, (0.3, 2.0))]
+    depth, K, n, d, above, occluded = (torch.cat(x) for x in zip(*scenes, strict=True))
+    R, t = G.mirror_pose(n, d)
+    visible = G.reflection_visibility(depth, K, R, t, valid=above)
+    assert visible.dtype == torch.bool and visible.shape == depth.shape
+    band = F.max_pool2d(occluded.float(), 5, 1, 2) - (-F.max_pool2d(-occluded.float(), 5, 1, 2))
+    judged = above & (band == 0)
+    for i in range(2):
+        assert occluded[i][judged[i]].sum() > 50  # the test has a shadow to find
+        assert (visible[i] == ~occluded[i])[judged[i]].all()
+    assert not visible[~above].any()  # non-candidates are never visible
+    # the warp's occlusion option removes exactly those pixels from its valid set
+    mask = torch.ones_like(depth)
+    _, plain = G.reflection_warp(torch.rand(2, 3, *depth.shape[-2:]), depth, K, R, t, mask)
+    _, aware = G.reflection_warp(
+        torch.rand(2, 3, *depth.shape[-2:]), depth, K, R, t, mask, occlusion=True
+    )
+    torch.testing.assert_close(
+        aware, plain * G.reflection_visibility(depth, K, R, t, valid=plain).float()
+    )
+    assert aware.sum() < plain.sum()
+
+
+def test_reflection_visibility_of_a_lone_surface_hides_nothing():
+    """A fronto-parallel wall seen by a level camera (``z_v = z``) occludes nothing, at any
+    tolerance down to zero; a pixel with no depth is never visible."""
+    h, w = 32, 48
+    K = G.default_intrinsics(w, h)
+    R, t = G.mirror_pose(torch.tensor([[0.0, 1.0, 0.0]]), torch.tensor([1.5]))
+    depth = torch.full((1, 1, h, w), 10.0)
+    depth[..., 3, 4] = 0.0
+    visible = G.reflection_visibility(depth, K, R, t, rel_tol=0.0)
+    assert visible.sum() == h * w - 1 and not visible[..., 3, 4]

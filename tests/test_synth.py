@@ -1,12 +1,14 @@
 """Synthetic generator: determinism, ground truth against DESIGN.md §2, the written layout.
 
 The physical check warps the reflection with the GT depth and the GT mirror pose
-(``geometry.reflection_warp``) and scores it against the real pixels with PASSIM. The warp
-knows nothing about occlusion: a real pixel whose mirror image is hidden behind something
+(``geometry.reflection_warp``) and scores it against the real pixels with PASSIM. The paper's
+warp knows nothing about occlusion: a real pixel whose mirror image is hidden behind something
 nearer in the reflection (common: the virtual camera looks from below the water) samples that
-nearer thing. The generator returns the virtual-camera depth of what each water pixel
-reflects (``reflection_depth``), so the test can also score only the pixels that *are*
-visible in the reflection; the 0.9 bound applies there, the plain "valid" score is reported.
+nearer thing. Two occlusion-aware scores are therefore reported beside the plain "valid" one:
+the warp's own ``occlusion=True`` valid set (a z-buffer of the GT depth in the virtual camera,
+``geometry.reflection_visibility`` — no generator internals), which carries the 0.9 bound, and
+the generator's exact visibility (it returns the virtual-camera depth of what each water pixel
+reflects, ``reflection_depth``), which checks that z-buffer.
 """
 
 from __future__ import annotations
@@ -85,14 +87,24 @@ def reflection_scores(scene, distance_factor: float = 1.0, kernel: int = 5) -> d
         torch.from_numpy(scene.reflection_depth)[None, None], loc.reshape(1, 2, h, w), "nearest"
     )
     visible = valid * ((z_refl - z_v).abs() < 0.03 * z_v).float()
+    _, aware = reflection_warp(img, real_depth, K, R, t, mask, occlusion=True)
     score = passim(img, warped, kernel_size=kernel).mean(1, keepdim=True)
     real = float(((mask == 0) & (depth > 0)).sum())
-    in_valid, in_visible = _erode(valid, kernel), _erode(visible, kernel)
+
+    def mean_in(m: torch.Tensor) -> float:
+        inside = _erode(m, kernel)
+        return float(score[inside].mean()) if inside.any() else float("nan")
+
     return {
-        "passim_valid": float(score[in_valid].mean()) if in_valid.any() else float("nan"),
-        "passim_visible": float(score[in_visible].mean()) if in_visible.any() else float("nan"),
+        "passim_valid": mean_in(valid),
+        "passim_aware": mean_in(aware),
+        "passim_visible": mean_in(visible),
         "found_fraction": float(valid.sum()) / real,
+        "aware_fraction": float(aware.sum()) / real,
         "visible_fraction": float(visible.sum()) / real,
+        # the z-buffer against the generator's exact visibility
+        "aware_precision": float((aware * visible).sum() / aware.sum().clamp_min(1.0)),
+        "aware_recall": float((aware * visible).sum() / visible.sum().clamp_min(1.0)),
     }
 
 
@@ -177,23 +189,26 @@ def test_reflection_reproduces_real_pixels_on_calm_water(record_property):
         near = reflection_scores(s, 0.7)
         far = reflection_scores(s, 1.4)
         results.append((family, true, near["passim_valid"], far["passim_valid"]))
-    summary = {
-        "passim_visible": float(np.mean([r[1]["passim_visible"] for r in results])),
-        "passim_valid": float(np.mean([r[1]["passim_valid"] for r in results])),
-        "passim_valid_0.7d": float(np.mean([r[2] for r in results])),
-        "passim_valid_1.4d": float(np.mean([r[3] for r in results])),
-        "found_fraction": float(np.mean([r[1]["found_fraction"] for r in results])),
-        "visible_fraction": float(np.mean([r[1]["visible_fraction"] for r in results])),
-    }
+    keys = ("passim_aware", "passim_visible", "passim_valid", "found_fraction")
+    keys += ("aware_fraction", "visible_fraction", "aware_precision", "aware_recall")
+    summary = {k: float(np.mean([r[1][k] for r in results])) for k in keys}
+    summary["passim_valid_0.7d"] = float(np.mean([r[2] for r in results]))
+    summary["passim_valid_1.4d"] = float(np.mean([r[3] for r in results]))
     for key, value in summary.items():
         record_property(key, round(value, 4))
     detail = "; ".join(
-        f"{f}: vis {t['passim_visible']:.3f} valid {t['passim_valid']:.3f} "
+        f"{f}: aware {t['passim_aware']:.3f} vis {t['passim_visible']:.3f} "
+        f"valid {t['passim_valid']:.3f} "
         f"0.7d {a:.3f} 1.4d {b:.3f} found {t['found_fraction']:.2f}"
         for f, t, a, b in results
     )
     print(f"\nreflection consistency {summary}\n{detail}")
+    # the issue's bound, on the occlusion-aware warp's valid pixels (GT depth only)
+    assert summary["passim_aware"] > 0.9, (summary, detail)
     assert summary["passim_visible"] > 0.9, (summary, detail)
+    # the z-buffer keeps what is truly visible and drops what is not
+    assert summary["aware_precision"] > 0.9 and summary["aware_recall"] > 0.85, summary
+    assert summary["passim_aware"] > summary["passim_valid"] + 0.05, (summary, detail)
     assert summary["found_fraction"] > 0.5, (summary, detail)
     for _, true, near, far in results:
         assert true["passim_valid"] > max(near, far) + 0.2, (summary, detail)

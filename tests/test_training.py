@@ -23,6 +23,7 @@ from reflectdepth.data.synth.generate import render_scene
 from reflectdepth.errors import UserError
 from reflectdepth.losses import masked_mean, photometric_error
 from reflectdepth.metrics import depth_metrics
+from reflectdepth.networks.unet import DepthOutput
 from reflectdepth.training import (
     DepthSystem,
     SegmentationSystem,
@@ -330,6 +331,36 @@ def test_pe_cap_none_is_the_previous_loss_and_the_cap_is_logged():
     assert 0.0 < float(auto["pe_cap"]) < 1.0 and "capped_frac" in auto
     assert load_config("depth", overrides=["pe_cap=auto"]).pe_cap == "auto"
     assert load_config("depth", overrides=["pe_cap=1"]).pe_cap == 1.0
+
+
+def test_occlusion_option_drops_the_pixels_the_predicted_depth_hides():
+    """``occlusion: true`` scores the warp's valid set minus the z-buffer-occluded pixels of
+    the network's own depth, with the same networks otherwise."""
+    batch = default_collate([analytic_scene(seed=3), analytic_scene(seed=4)])
+    # the scene's true depth (boxes in front of a wall) in place of an untrained net's flat one
+    true_depth = batch["depth"] * (1.0 - batch["mask"])
+
+    class TrueDepth(torch.nn.Module):
+        def forward(self, image, mask):
+            zeros = torch.zeros_like(true_depth)
+            return DepthOutput(true_depth, zeros, [true_depth], [zeros])
+
+    outs = {}
+    for occlusion in (False, True):
+        pl.seed_everything(0, verbose=False)
+        overrides = {**SMALL, "occlusion": occlusion, "smoothness": 0.0}
+        system = DepthSystem(load_config("depth", overrides=overrides))
+        system.depth_net = TrueDepth()
+        with torch.no_grad():
+            outs[occlusion] = system.shared_step(batch)
+    plain, aware = outs[False], outs[True]
+    torch.testing.assert_close(aware["depth"], plain["depth"])
+    pose = plain["pose"]
+    visible = geometry.reflection_visibility(
+        plain["depth"], batch["K"], pose["R"], pose["t"], valid=plain["valid"]
+    )
+    torch.testing.assert_close(aware["valid"], plain["valid"] * visible.float())
+    assert float(aware["valid_frac"]) < float(plain["valid_frac"])
 
 
 # ----------------------------------------------------------------------------- depth steps

@@ -42,6 +42,7 @@ __all__ = [
     "plane_from_pose",
     "pose_from_axis_angle",
     "project",
+    "reflection_visibility",
     "reflection_warp",
     "scale_intrinsics",
 ]
@@ -492,6 +493,8 @@ def reflection_warp(
     t: torch.Tensor,
     water_mask: torch.Tensor,
     eps: float = Z_EPS,
+    occlusion: bool = False,
+    occlusion_tol: float = 0.03,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Synthesise the real view from the reflection (paper eq. 4).
 
@@ -511,6 +514,10 @@ def reflection_warp(
         R, t: ``(B, 3, 3)``, ``(B, 3)`` pose ``T_virtual_real`` (e.g. :func:`mirror_pose`).
         water_mask: ``(B, 1, H, W)`` of ``image``, water = 1 (bool accepted).
         eps: smallest z-depth in front of the virtual camera, depth units.
+        occlusion: also mark invalid the pixels whose mirror image is hidden in the reflection
+            behind a nearer point of ``depth`` (:func:`reflection_visibility`; beyond the
+            paper, off by default). The mask carries no gradient.
+        occlusion_tol: relative ``z_v`` margin of that test.
 
     Returns:
         ``warped`` ``(B, C, H, W)`` (0 where invalid) and ``valid`` ``(B, 1, H, W)`` in {0, 1},
@@ -550,4 +557,89 @@ def reflection_warp(
         & (depth > 0)
         & (mask_at > 0.5)
     ).to(image.dtype)
+    if occlusion:
+        valid = valid * _visible(loc.detach(), z_v.detach(), valid, occlusion_tol).to(valid.dtype)
     return warped * valid, valid
+
+
+def reflection_visibility(
+    depth: torch.Tensor,
+    K: torch.Tensor,
+    R: torch.Tensor,
+    t: torch.Tensor,
+    valid: torch.Tensor | None = None,
+    rel_tol: float = 0.03,
+    eps: float = Z_EPS,
+) -> torch.Tensor:
+    """Which real pixels the reflection actually shows: a z-buffer in the virtual camera.
+
+    Every candidate pixel ``p`` (``valid``, default ``depth > 0``) lands at ``p'`` in the
+    flipped image with virtual depth ``z_v`` (as in :func:`reflection_warp`). Each ``z_v`` is
+    splatted to the four pixels around ``p'`` keeping the minimum; ``p`` is visible unless the
+    buffer at the pixel nearest ``p'`` holds a point more than ``rel_tol`` nearer — then the
+    water there reflects that nearer point instead, and ``p``'s warped sample is a different
+    surface. Only points of ``depth`` can occlude (something the real camera does not see but
+    the reflection does, e.g. a bridge's underside, is not caught). Splatting to four pixels
+    closes the holes of up to one pixel that a magnifying reflection leaves between samples.
+
+    Args:
+        depth: ``(B, 1, H, W)`` z-depth of the real pixels (``0`` = none).
+        K: ``(B, 3, 3)`` pixels.
+        R, t: ``(B, 3, 3)``, ``(B, 3)`` pose ``T_virtual_real``.
+        valid: optional ``(B, 1, H, W)`` candidates, float or bool (e.g. the warp's ``valid``);
+            points outside it neither occlude nor count as visible.
+        rel_tol: a point is occluded when the buffer holds ``z < z_v·(1 - rel_tol)``.
+        eps: smallest ``z_v`` in front of the virtual camera.
+
+    Returns:
+        ``(B, 1, H, W)`` bool, no gradient.
+    """
+    sizes: dict[str, int] = {}
+    _check("depth", depth, ("B", 1, "H", "W"), sizes)
+    _check("K", K, ("B", 3, 3), sizes)
+    _check("R", R, ("B", 3, 3), sizes)
+    _check("t", t, ("B", 3), sizes)
+    with torch.no_grad():
+        b, _, h, w = depth.shape
+        points_v = (R @ backproject(depth, K).reshape(b, 3, h * w) + t[:, :, None]).reshape(
+            b, 3, h, w
+        )
+        uv, z_v = project(points_v, K, eps=eps)
+        loc = torch.cat([uv[:, 0:1], 2.0 * K[:, 1, 2].reshape(b, 1, 1, 1) - uv[:, 1:2]], 1)
+        cand = (depth > 0) & (z_v > eps)
+        if valid is not None:
+            if valid.dtype == torch.bool:
+                valid = valid.to(depth.dtype)
+            _check("valid", valid, ("B", 1, "H", "W"), sizes)
+            cand = cand & (valid > 0.5)
+        return _visible(loc, z_v, cand, rel_tol)
+
+
+def _visible(
+    loc: torch.Tensor, z_v: torch.Tensor, cand: torch.Tensor, rel_tol: float
+) -> torch.Tensor:
+    """z-buffer test of :func:`reflection_visibility` on precomputed sample locations.
+
+    ``loc`` ``(B, 2, H, W)`` pixel coordinates of each point's reflection in the original
+    image, ``z_v`` ``(B, 1, H, W)`` its virtual depth, ``cand`` ``(B, 1, H, W)`` the points that
+    take part. Returns ``(B, 1, H, W)`` bool (False outside ``cand``).
+    """
+    b, _, h, w = z_v.shape
+    cand = cand > 0.5 if cand.is_floating_point() else cand.bool()
+    z = torch.where(cand, z_v, torch.full_like(z_v, float("inf"))).reshape(b, -1)
+    u = torch.nan_to_num(loc[:, 0], nan=-1.0).clamp(-2.0, w + 1.0).reshape(b, -1)
+    v = torch.nan_to_num(loc[:, 1], nan=-1.0).clamp(-2.0, h + 1.0).reshape(b, -1)
+    base = torch.arange(b, device=z.device)[:, None] * (h * w)
+    buffer = torch.full((b * h * w,), float("inf"), dtype=z.dtype, device=z.device)
+    u0, v0 = u.floor(), v.floor()
+    for du in (0.0, 1.0):
+        for dv in (0.0, 1.0):
+            uu, vv = u0 + du, v0 + dv
+            inside = (uu >= 0) & (uu <= w - 1) & (vv >= 0) & (vv <= h - 1) & torch.isfinite(z)
+            index = (base + vv.clamp(0, h - 1).long() * w + uu.clamp(0, w - 1).long())[inside]
+            buffer.scatter_reduce_(0, index, z[inside], reduce="amin")
+    ur = u.round().clamp(0, w - 1).long()
+    vr = v.round().clamp(0, h - 1).long()
+    nearest = buffer[(base + vr * w + ur).reshape(-1)].reshape(b, -1)
+    visible = torch.isfinite(z) & (z * (1.0 - rel_tol) <= nearest)
+    return visible.reshape(b, 1, h, w)

@@ -130,6 +130,10 @@ class DepthConfig(CommonConfig):
     # "auto" = per batch the median pe of the far-depth (no-parallax) warp
     pe_cap: float | str | None = None
     multiscale: bool = False  # photometric loss at 4 decoder scales, up-sampled to full size
+    # beyond the paper: drop the pixels whose mirror image the predicted depth itself hides in
+    # the reflection (z-buffer, geometry.reflection_visibility); pair it with pe_cap, which
+    # charges dropped pixels the cap, so that hiding pixels is not free
+    occlusion: bool = False
     silog_lambda: float = 0.85  # supervision=gt: variance weight of the scale-invariant log loss
     # depth network
     min_depth: float = 0.1

@@ -272,7 +272,13 @@ class DepthSystem(pl.LightningModule):
             photos = []
             for s, depth in enumerate(out.depth_scales):
                 warped, valid = geometry.reflection_warp(
-                    image32, depth.float(), K.float(), pose["R"], pose["t"], mask.float()
+                    image32,
+                    depth.float(),
+                    K.float(),
+                    pose["R"],
+                    pose["t"],
+                    mask.float(),
+                    occlusion=cfg.occlusion,
                 )
                 pe = photometric_error(
                     real32, warped * keep, cfg.loss, cfg.alpha, cfg.kernel, cfg.gaussian
