@@ -4,11 +4,12 @@ The physical check warps the reflection with the GT depth and the GT mirror pose
 (``geometry.reflection_warp``) and scores it against the real pixels with PASSIM. The paper's
 warp knows nothing about occlusion: a real pixel whose mirror image is hidden behind something
 nearer in the reflection (common: the virtual camera looks from below the water) samples that
-nearer thing. Two occlusion-aware scores are therefore reported beside the plain "valid" one:
-the warp's own ``occlusion=True`` valid set (a z-buffer of the GT depth in the virtual camera,
-``geometry.reflection_visibility`` — no generator internals), which carries the 0.9 bound, and
-the generator's exact visibility (it returns the virtual-camera depth of what each water pixel
-reflects, ``reflection_depth``), which checks that z-buffer.
+nearer thing. Two occlusion-aware scores are therefore reported beside the plain "valid" one
+(``reflectdepth.data.synth.check``): the warp's own ``occlusion=True`` valid set (a z-buffer
+of the GT depth in the virtual camera, ``geometry.reflection_visibility`` — no generator
+internals), which carries the 0.9 bound, and the generator's exact visibility (it returns the
+virtual-camera depth of what each water pixel reflects, ``reflection_depth``), which checks
+that z-buffer.
 """
 
 from __future__ import annotations
@@ -19,7 +20,6 @@ import cv2
 import numpy as np
 import pytest
 import torch
-import torch.nn.functional as F
 
 from reflectdepth.data.synth import (
     FAMILIES,
@@ -29,9 +29,8 @@ from reflectdepth.data.synth import (
     split_names,
     write_dataset,
 )
+from reflectdepth.data.synth.check import reflection_scores
 from reflectdepth.errors import UserError
-from reflectdepth.geometry import backproject, grid_sample_pixels, mirror_pose, reflection_warp
-from reflectdepth.losses import passim
 
 # ----------------------------------------------------------------------------- helpers
 
@@ -51,61 +50,6 @@ def _plane_depth_np(K: np.ndarray, n: np.ndarray, d: float, h: int, w: int) -> n
     r = np.linalg.inv(K) @ np.stack([u.ravel(), v.ravel(), np.ones(h * w)])
     nr = n @ r
     return np.where(nr > 1e-9, d / np.where(nr > 1e-9, nr, 1.0), 0.0).reshape(h, w)
-
-
-def _tensors(scene):
-    img = torch.from_numpy(scene.rgb).permute(2, 0, 1)[None].float() / 255.0
-    depth = torch.from_numpy(scene.depth)[None, None]
-    mask = torch.from_numpy(scene.mask)[None, None].float()
-    K = torch.from_numpy(scene.K)[None].float()
-    n = torch.from_numpy(scene.plane_normal)[None].float()
-    return img, depth, mask, K, n
-
-
-def _erode(m: torch.Tensor, k: int) -> torch.Tensor:
-    return (-F.max_pool2d(-m, k, 1, k // 2)) > 0.5
-
-
-def reflection_scores(scene, distance_factor: float = 1.0, kernel: int = 5) -> dict:
-    """Mean PASSIM between the real pixels and the reflection warped with GT depth and the
-    mirror pose of plane ``(n, factor·d)``, over windows fully inside (a) the warp's valid
-    pixels and (b) those also visible in the reflection; plus the fractions of non-water
-    pixels with a valid / visible reflection."""
-    img, depth, mask, K, n = _tensors(scene)
-    h, w = scene.depth.shape
-    d = torch.tensor([scene.plane_distance * distance_factor], dtype=torch.float32)
-    R, t = mirror_pose(n, d)
-    real_depth = depth * (1 - mask)  # warp the real (non-water) pixels only
-    warped, valid = reflection_warp(img, real_depth, K, R, t, mask)
-    # visibility: the point's virtual-camera depth must match what the reflection shows there
-    X = backproject(real_depth, K).reshape(1, 3, -1)
-    Xv = R @ X + t[:, :, None]
-    z_v = Xv[:, 2].reshape(1, 1, h, w)
-    uv = K @ Xv
-    loc = torch.stack([uv[:, 0] / uv[:, 2], 2 * K[0, 1, 2] - uv[:, 1] / uv[:, 2]], 1)
-    z_refl = grid_sample_pixels(
-        torch.from_numpy(scene.reflection_depth)[None, None], loc.reshape(1, 2, h, w), "nearest"
-    )
-    visible = valid * ((z_refl - z_v).abs() < 0.03 * z_v).float()
-    _, aware = reflection_warp(img, real_depth, K, R, t, mask, occlusion=True)
-    score = passim(img, warped, kernel_size=kernel).mean(1, keepdim=True)
-    real = float(((mask == 0) & (depth > 0)).sum())
-
-    def mean_in(m: torch.Tensor) -> float:
-        inside = _erode(m, kernel)
-        return float(score[inside].mean()) if inside.any() else float("nan")
-
-    return {
-        "passim_valid": mean_in(valid),
-        "passim_aware": mean_in(aware),
-        "passim_visible": mean_in(visible),
-        "found_fraction": float(valid.sum()) / real,
-        "aware_fraction": float(aware.sum()) / real,
-        "visible_fraction": float(visible.sum()) / real,
-        # the z-buffer against the generator's exact visibility
-        "aware_precision": float((aware * visible).sum() / aware.sum().clamp_min(1.0)),
-        "aware_recall": float((aware * visible).sum() / visible.sum().clamp_min(1.0)),
-    }
 
 
 # ----------------------------------------------------------------------------- single scenes

@@ -15,7 +15,7 @@ Entry points:
 Modules: ``noise`` (band-limited noise via ``cv2.remap``), ``camera``, ``primitives`` and
 ``terrain`` (ray intersection), ``tracer`` (culling, closest/any hit), ``materials``, ``sky``,
 ``scenes`` (families and layout), ``render`` (shading, water, tone mapping), ``generate``,
-``writer``, ``contact_sheet``.
+``writer``, ``contact_sheet``, ``check`` (the ground-truth self-check of a scene).
 """
 
 from reflectdepth.data.synth.generate import FAMILIES, SynthScene, render_scene, scene_seed
