@@ -7,6 +7,8 @@ output) and prints AbsRel and δ<1.25 for the entire image, the non-reflective r
 water, with predicted masks and with the GT mask (oracle rows), plus each row's AbsRel
 relative to the constant baseline on the entire image (issue 4 asks for ≤ 0.6), and the
 plane-normal error of the run's last validation (its CSV log; the first 80 test images).
+``--names A B ...`` tabulates the runs ``RUNS/A``, ``RUNS/B``, ... instead (rows labelled by
+name), e.g. ``runs/occlusion`` written by ``benchmarks/occlusion.sh``.
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ def last_logged(run: Path, key: str) -> float | None:
     return value
 
 
-def table(runs: Path) -> str:
+def table(runs: Path, names: list[str] | None = None) -> str:
     const = json.loads((runs / "constant.json").read_text())
     base = const["entire"]["abs_rel"]
     head = ["model", "masks"] + [f"{r} {m}" for r in REGIONS for m in ("AbsRel", "δ<1.25")]
@@ -47,29 +49,31 @@ def table(runs: Path) -> str:
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     cells = " | ".join(_cells(const, None))
     lines.append(f"| constant depth (median-scaled) | — | {cells} | 1.00 | — |")
-    for loss in LOSSES:
-        for pose in POSES:
-            path = runs / f"{loss}_{pose}" / "eval.json"
-            if not path.exists():
-                lines.append(f"| {loss}, {pose} | (not run) |" + " |" * (len(head) - 2))
-                continue
-            res = json.loads(path.read_text())
-            normal = last_logged(path.parent, "val/normal_error_deg")
-            normal_cell = "—" if normal is None else f"{normal:.1f}"
-            for key, masks in ((None, "predicted"), ("oracle_gt_mask", "GT")):
-                block = res if key is None else res[key]
-                ratio = block["entire"]["abs_rel"] / base
-                cells = " | ".join(_cells(res, key))
-                lines.append(
-                    f"| {loss}, {pose} | {masks} | {cells} | {ratio:.2f} | {normal_cell} |"
-                )
+    if names is None:
+        names = [f"{loss}_{pose}" for loss in LOSSES for pose in POSES]
+    for name in names:
+        label = name.replace("_", ", ", 1)
+        path = runs / name / "eval.json"
+        if not path.exists():
+            lines.append(f"| {label} | (not run) |" + " |" * (len(head) - 2))
+            continue
+        res = json.loads(path.read_text())
+        normal = last_logged(path.parent, "val/normal_error_deg")
+        normal_cell = "—" if normal is None else f"{normal:.1f}"
+        for key, masks in ((None, "predicted"), ("oracle_gt_mask", "GT")):
+            block = res if key is None else res[key]
+            ratio = block["entire"]["abs_rel"] / base
+            cells = " | ".join(_cells(res, key))
+            lines.append(f"| {label} | {masks} | {cells} | {ratio:.2f} | {normal_cell} |")
     return "\n".join(lines)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", type=Path, nargs="?", default=Path("runs/ablation"))
-    print(table(parser.parse_args().runs))
+    parser.add_argument("--names", nargs="+", help="run folders under RUNS (default: ablation)")
+    args = parser.parse_args()
+    print(table(args.runs, args.names))
 
 
 if __name__ == "__main__":

@@ -622,16 +622,21 @@ def test_reflection_visibility_matches_the_board_shadow(pitch):
         assert occluded[i][judged[i]].sum() > 50  # the test has a shadow to find
         assert (visible[i] == ~occluded[i])[judged[i]].all()
     assert not visible[~above].any()  # non-candidates are never visible
-    # the warp's occlusion option removes exactly those pixels from its valid set
-    mask = torch.ones_like(depth)
-    _, plain = G.reflection_warp(torch.rand(2, 3, *depth.shape[-2:]), depth, K, R, t, mask)
-    _, aware = G.reflection_warp(
-        torch.rand(2, 3, *depth.shape[-2:]), depth, K, R, t, mask, occlusion=True
-    )
+    # the warp's occlusion option removes exactly those pixels from its valid set; the water
+    # (the pixels below the waterline) is the mirror: whatever depth it is given, it neither
+    # occludes nor is scored
+    mask = (~above).float()
+    image = torch.rand(2, 3, *depth.shape[-2:])
+    _, plain = G.reflection_warp(image, depth, K, R, t, mask)
+    _, aware = G.reflection_warp(image, depth, K, R, t, mask, occlusion=True)
+    dry = plain * (1 - mask)
     torch.testing.assert_close(
-        aware, plain * G.reflection_visibility(depth, K, R, t, valid=plain).float()
+        aware, dry * G.reflection_visibility(depth, K, R, t, valid=dry).float()
     )
-    assert aware.sum() < plain.sum()
+    assert 0 < aware.sum() < dry.sum()
+    near_water = torch.where(mask > 0, torch.rand_like(depth) * 3 + 0.5, depth)
+    _, aware_near = G.reflection_warp(image, near_water, K, R, t, mask, occlusion=True)
+    torch.testing.assert_close(aware_near, aware)
 
 
 def test_reflection_visibility_of_a_lone_surface_hides_nothing():

@@ -335,10 +335,14 @@ def test_pe_cap_none_is_the_previous_loss_and_the_cap_is_logged():
 
 def test_occlusion_option_drops_the_pixels_the_predicted_depth_hides():
     """``occlusion: true`` scores the warp's valid set minus the z-buffer-occluded pixels of
-    the network's own depth, with the same networks otherwise."""
+    the network's own depth, with the same networks otherwise; the depth predicted on the
+    water (here the plane's, which would hide every reflection behind the mirror itself)
+    takes no part in the z-buffer."""
     batch = default_collate([analytic_scene(seed=3), analytic_scene(seed=4)])
-    # the scene's true depth (boxes in front of a wall) in place of an untrained net's flat one
-    true_depth = batch["depth"] * (1.0 - batch["mask"])
+    # the scene's true depth (boxes in front of a wall; the plane on the water) in place of an
+    # untrained net's flat one
+    true_depth = batch["depth"]
+    assert bool((true_depth * batch["mask"] > 0).any())
 
     class TrueDepth(torch.nn.Module):
         def forward(self, image, mask):
@@ -355,12 +359,13 @@ def test_occlusion_option_drops_the_pixels_the_predicted_depth_hides():
             outs[occlusion] = system.shared_step(batch)
     plain, aware = outs[False], outs[True]
     torch.testing.assert_close(aware["depth"], plain["depth"])
-    pose = plain["pose"]
+    pose, dry = plain["pose"], 1.0 - batch["mask"]
     visible = geometry.reflection_visibility(
-        plain["depth"], batch["K"], pose["R"], pose["t"], valid=plain["valid"]
+        true_depth * dry, batch["K"], pose["R"], pose["t"], valid=plain["valid"] * dry
     )
-    torch.testing.assert_close(aware["valid"], plain["valid"] * visible.float())
+    torch.testing.assert_close(aware["valid"], plain["valid"] * dry * visible.float())
     assert float(aware["valid_frac"]) < float(plain["valid_frac"])
+    assert float(aware["valid_frac"]) > 0.5 * float(plain["valid_frac"])
 
 
 # ----------------------------------------------------------------------------- depth steps

@@ -516,7 +516,9 @@ def reflection_warp(
         eps: smallest z-depth in front of the virtual camera, depth units.
         occlusion: also mark invalid the pixels whose mirror image is hidden in the reflection
             behind a nearer point of ``depth`` (:func:`reflection_visibility`; beyond the
-            paper, off by default). The mask carries no gradient.
+            paper, off by default). Only non-water pixels take part: the water pixels are the
+            mirror, so their ``depth`` never occludes and they come back invalid. The mask
+            carries no gradient.
         occlusion_tol: relative ``z_v`` margin of that test.
 
     Returns:
@@ -558,6 +560,8 @@ def reflection_warp(
         & (mask_at > 0.5)
     ).to(image.dtype)
     if occlusion:
+        # water pixels are the mirror, not scene points: they neither occlude nor are scored
+        valid = valid * (water_mask < 0.5).to(valid.dtype)
         valid = valid * _visible(loc.detach(), z_v.detach(), valid, occlusion_tol).to(valid.dtype)
     return warped * valid, valid
 
