@@ -8,7 +8,9 @@ water, with predicted masks and with the GT mask (oracle rows), plus each row's 
 relative to the constant baseline on the entire image (issue 4 asks for ≤ 0.6), and the
 plane-normal error of the run's last validation (its CSV log; the first 80 test images).
 ``--names A B ...`` tabulates the runs ``RUNS/A``, ``RUNS/B``, ... instead (rows labelled by
-name), e.g. ``runs/occlusion`` written by ``benchmarks/occlusion.sh``.
+name), e.g. ``runs/occlusion`` written by ``benchmarks/occlusion.sh``; ``--checkpoint last``
+reads ``eval_last.json`` (the final state) instead of ``eval.json`` (the exported checkpoint,
+the best by validation AbsRel).
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ def last_logged(run: Path, key: str) -> float | None:
     return value
 
 
-def table(runs: Path, names: list[str] | None = None) -> str:
+def table(runs: Path, names: list[str] | None = None, checkpoint: str = "best") -> str:
     const = json.loads((runs / "constant.json").read_text())
     base = const["entire"]["abs_rel"]
     head = ["model", "masks"] + [f"{r} {m}" for r in REGIONS for m in ("AbsRel", "δ<1.25")]
@@ -53,7 +55,7 @@ def table(runs: Path, names: list[str] | None = None) -> str:
         names = [f"{loss}_{pose}" for loss in LOSSES for pose in POSES]
     for name in names:
         label = name.replace("_", ", ", 1)
-        path = runs / name / "eval.json"
+        path = runs / name / ("eval.json" if checkpoint == "best" else "eval_last.json")
         if not path.exists():
             lines.append(f"| {label} | (not run) |" + " |" * (len(head) - 2))
             continue
@@ -72,8 +74,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", type=Path, nargs="?", default=Path("runs/ablation"))
     parser.add_argument("--names", nargs="+", help="run folders under RUNS (default: ablation)")
+    parser.add_argument(
+        "--checkpoint",
+        choices=("best", "last"),
+        default="best",
+        help="eval.json (the run's exported best checkpoint) or eval_last.json (final state)",
+    )
     args = parser.parse_args()
-    print(table(args.runs, args.names))
+    print(table(args.runs, args.names, args.checkpoint))
 
 
 if __name__ == "__main__":

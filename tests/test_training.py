@@ -29,6 +29,7 @@ from reflectdepth.training import (
     SegmentationSystem,
     complete_with_plane,
     config_keys,
+    export_checkpoint,
     load_config,
     load_networks,
     silog_loss,
@@ -593,6 +594,17 @@ def test_entry_points_write_config_checkpoints_and_exports(dataset, tmp_path):
     mask = torch.zeros(1, 1, 32, 64)
     with torch.no_grad():
         torch.testing.assert_close(nets["depth"](image, mask).depth, system(image, mask))
+    # the final state instead of the best one, on request
+    path = export_checkpoint(depth_out, "last.ckpt")
+    assert path == depth_out / "last" / "model.safetensors"
+    last_nets, last_config = load_networks(path)
+    assert set(last_nets) == {"depth", "pose", "segmentation"}
+    assert last_config["checkpoint"] == "last.ckpt"
+    last = DepthSystem.load_from_checkpoint(depth_out / "last.ckpt", weights_only=True).eval()
+    with torch.no_grad():
+        torch.testing.assert_close(last_nets["depth"](image, mask).depth, last(image, mask))
+    with pytest.raises(UserError, match="nope.ckpt"):
+        export_checkpoint(depth_out, "nope.ckpt")
 
 
 def test_init_weights_starts_from_an_export_and_rejects_a_mismatch(tiny_model, tmp_path):

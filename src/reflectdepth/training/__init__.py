@@ -16,6 +16,7 @@ from typing import Any
 _EXPORTS = {
     "train_segmentation": "run",
     "train_depth": "run",
+    "export_checkpoint": "run",
     "export_networks": "export",
     "load_networks": "export",
     "build_trainer": "run",

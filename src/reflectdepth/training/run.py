@@ -15,8 +15,9 @@ holds::
                              "train_config": {...}, "checkpoint": "best.ckpt"}``
     OUT/csv/version_N/metrics.csv, OUT/tensorboard/version_N/   logs (one version per start)
 
-Load the export with :func:`load_networks`; several exports (a segmentation run and a depth
-run) merge by loading both and :func:`export_networks` of the union.
+:func:`export_checkpoint` exports another checkpoint (``last.ckpt``: the final state) the
+same way. Load the export with :func:`load_networks`; several exports (a segmentation run and
+a depth run) merge by loading both and :func:`export_networks` of the union.
 """
 
 from __future__ import annotations
@@ -167,9 +168,27 @@ def build_datamodule(cfg: CommonConfig, data_dir: str | os.PathLike) -> WaterSce
     )
 
 
-def _export_run(system: pl.LightningModule, kind: str, cfg: CommonConfig, out_dir: Path) -> Path:
-    best = out_dir / "best.ckpt"
-    source = best if best.is_file() else out_dir / "last.ckpt"
+def _build_system(kind: str, cfg: CommonConfig) -> pl.LightningModule:
+    if kind == "segmentation":
+        from reflectdepth.training.segmentation import SegmentationSystem
+
+        return SegmentationSystem(cfg)
+    from reflectdepth.training.depth import DepthSystem
+
+    return DepthSystem(cfg)
+
+
+def _export_run(
+    system: pl.LightningModule,
+    kind: str,
+    cfg: CommonConfig,
+    out_dir: Path,
+    source: Path | None = None,
+    dest: Path | None = None,
+) -> Path:
+    if source is None:
+        best = out_dir / "best.ckpt"
+        source = best if best.is_file() else out_dir / "last.ckpt"
     if source.is_file():
         state = torch.load(source, map_location="cpu", weights_only=True)["state_dict"]
         system.load_state_dict(state, strict=True)
@@ -187,7 +206,30 @@ def _export_run(system: pl.LightningModule, kind: str, cfg: CommonConfig, out_di
         "checkpoint": source.name,
         "train_config": config_to_dict(cfg),
     }
-    return export_networks(out_dir / EXPORT_NAME, networks, extra)
+    return export_networks(dest or out_dir / EXPORT_NAME, networks, extra)
+
+
+def export_checkpoint(
+    run_dir: str | os.PathLike, checkpoint: str = "last.ckpt", out: str | os.PathLike | None = None
+) -> Path:
+    """Export another checkpoint of a finished run for inference, like ``model.safetensors``.
+
+    A run exports its *best* checkpoint (by the validation monitor, which for depth is the
+    GT-based ``val/entire/abs_rel``); this exports e.g. ``last.ckpt``, the state after the
+    final step, to ``out`` (default ``RUN/<checkpoint stem>/model.safetensors``) with the
+    run's ``config.yaml``. Returns the ``.safetensors`` path.
+    """
+    run_dir = Path(run_dir)
+    source, config = run_dir / checkpoint, run_dir / "config.yaml"
+    for path in (source, config):
+        if not path.is_file():
+            raise UserError(f"cannot export {run_dir}: {path} not found")
+    state = torch.load(source, map_location="cpu", weights_only=True)["state_dict"]
+    kind = "depth" if any(k.startswith("depth_net.") for k in state) else "segmentation"
+    cfg = load_config(kind, config)
+    dest = Path(out) if out is not None else run_dir / source.stem / EXPORT_NAME
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    return _export_run(_build_system(kind, cfg), kind, cfg, run_dir, source, dest)
 
 
 # ----------------------------------------------------------------------------- entry points
@@ -221,14 +263,7 @@ def _train(
     out_dir.mkdir(parents=True, exist_ok=True)
     pl.seed_everything(cfg.seed, workers=True, verbose=False)
     datamodule = build_datamodule(cfg, data_dir)
-    if kind == "segmentation":
-        from reflectdepth.training.segmentation import SegmentationSystem
-
-        system: pl.LightningModule = SegmentationSystem(cfg)
-    else:
-        from reflectdepth.training.depth import DepthSystem
-
-        system = DepthSystem(cfg)
+    system = _build_system(kind, cfg)
     trainer = build_trainer(cfg, out_dir, kind, logger=logger, callbacks=callbacks)
     rank_zero_only(write_config)(cfg, out_dir / "config.yaml")
     trainer.fit(system, datamodule=datamodule, ckpt_path=str(last) if resume else None)
