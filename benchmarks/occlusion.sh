@@ -3,17 +3,18 @@
 # mirror recipe (configs/cpu.yaml, STEPS steps) with the z-buffer visibility in the warp
 # (`occlusion=true`); with it and the truncated loss (`pe_cap=auto`, so that hiding a pixel
 # costs the no-match level instead of lowering the loss), also with seed 1; the plain recipe;
-# `pe_cap=auto` alone; and occlusion + cap with the PoseNet on Adam (lr 2e-4, as in findings
-# §6) instead of the paper's SGD. Each is scored by `reflectdepth evaluate` on the whole test
-# split (GT-mask oracle rows beside the shipped segmentation's), plus the constant baseline,
-# twice: the run's exported best checkpoint (eval.json) and its final state (eval_last.json).
+# `pe_cap=auto` alone; occlusion + cap with the PoseNet on Adam (lr 2e-4, as in findings §6)
+# instead of the paper's SGD; and occlusion + cap with the pose supervised by the GT plane
+# (findings §6's hybrid; not self-supervised). Each is scored by `reflectdepth evaluate` on
+# the whole test split (GT-mask oracle rows beside the shipped segmentation's), plus the
+# constant baseline, twice: the run's exported best checkpoint (eval.json) and its final
+# state (eval_last.json).
 #
 #   bash benchmarks/occlusion.sh          # RUNS=runs/occlusion STEPS=500 DATA=data/synth
-#   python benchmarks/ablation_table.py runs/occlusion --checkpoint last --names passim+l1_mirror \
-#       passim+l1_mirror_occ passim+l1_mirror_occcap passim+l1_mirror_occcap_s1 \
-#       passim+l1_mirror_cap passim+l1_mirror_occcap_adam
+#   (ends by printing both tables with benchmarks/ablation_table.py --checkpoint best|last)
 #
-# Skips runs whose eval.json exists and resumes interrupted ones. One run at a time.
+# Skips finished steps (exports, evaluation JSONs) and resumes interrupted runs. One run at
+# a time: on two cores, parallel runs only slow each other.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN="${VENV:-.venv}/bin"
@@ -66,8 +67,11 @@ run_one passim+l1_mirror_occcap_s1 occlusion=true pe_cap=auto seed=1
 run_one passim+l1_mirror
 run_one passim+l1_mirror_cap pe_cap=auto
 run_one passim+l1_mirror_occcap_adam occlusion=true pe_cap=auto pose_optimizer=adam pose_lr=2e-4
+run_one passim+l1_mirror_occcap_gtpose occlusion=true pe_cap=auto pose_supervision=gt \
+    pose_optimizer=adam pose_lr=2e-4
 for checkpoint in best last; do
     "$BIN/python" benchmarks/ablation_table.py "$RUNS" --checkpoint "$checkpoint" --names \
         passim+l1_mirror passim+l1_mirror_occ passim+l1_mirror_occcap \
-        passim+l1_mirror_occcap_s1 passim+l1_mirror_cap passim+l1_mirror_occcap_adam
+        passim+l1_mirror_occcap_s1 passim+l1_mirror_cap passim+l1_mirror_occcap_adam \
+        passim+l1_mirror_occcap_gtpose
 done
