@@ -605,6 +605,9 @@ def test_entry_points_write_config_checkpoints_and_exports(dataset, tmp_path):
         torch.testing.assert_close(last_nets["depth"](image, mask).depth, last(image, mask))
     with pytest.raises(UserError, match="nope.ckpt"):
         export_checkpoint(depth_out, "nope.ckpt")
+    (depth_out / "bad.ckpt").write_bytes(b"not a checkpoint")
+    with pytest.raises(UserError, match="bad.ckpt"):
+        export_checkpoint(depth_out, "bad.ckpt")
 
 
 def test_init_weights_starts_from_an_export_and_rejects_a_mismatch(tiny_model, tmp_path):

@@ -34,6 +34,7 @@ from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 from lightning.pytorch.loggers import CSVLogger, Logger, TensorBoardLogger
 from lightning.pytorch.utilities import rank_zero_only
 
+from reflectdepth import io
 from reflectdepth.data.datamodule import WaterSceneDataModule
 from reflectdepth.errors import UserError
 from reflectdepth.training.config import (
@@ -216,15 +217,16 @@ def export_checkpoint(
 
     A run exports its *best* checkpoint (by the validation monitor, which for depth is the
     GT-based ``val/entire/abs_rel``); this exports e.g. ``last.ckpt``, the state after the
-    final step, to ``out`` (default ``RUN/<checkpoint stem>/model.safetensors``) with the
-    run's ``config.yaml``. Returns the ``.safetensors`` path.
+    final step, to ``out`` (``NAME`` or ``NAME.safetensors``, plus ``NAME.json``; default
+    ``RUN/<checkpoint stem>/model``) with the run's ``config.yaml``. Returns the
+    ``.safetensors`` path. A missing or unreadable file raises :class:`UserError` naming it.
     """
     run_dir = Path(run_dir)
     source, config = run_dir / checkpoint, run_dir / "config.yaml"
     for path in (source, config):
         if not path.is_file():
             raise UserError(f"cannot export {run_dir}: {path} not found")
-    state = torch.load(source, map_location="cpu", weights_only=True)["state_dict"]
+    state, _ = io.load_weights(source)  # a clear error for a corrupt checkpoint
     kind = "depth" if any(k.startswith("depth_net.") for k in state) else "segmentation"
     cfg = load_config(kind, config)
     dest = Path(out) if out is not None else run_dir / source.stem / EXPORT_NAME
