@@ -186,12 +186,16 @@ def _export_run(
     out_dir: Path,
     source: Path | None = None,
     dest: Path | None = None,
+    state: Mapping[str, torch.Tensor] | None = None,
 ) -> Path:
+    """Load ``state`` (else ``source``'s, else the best/last checkpoint's) into ``system`` and
+    export its networks to ``dest`` (default ``out_dir/model``)."""
     if source is None:
         best = out_dir / "best.ckpt"
         source = best if best.is_file() else out_dir / "last.ckpt"
-    if source.is_file():
+    if state is None and source.is_file():
         state = torch.load(source, map_location="cpu", weights_only=True)["state_dict"]
+    if state is not None:
         system.load_state_dict(state, strict=True)
     if kind == "segmentation":
         networks = {"segmentation": system.net}
@@ -231,7 +235,7 @@ def export_checkpoint(
     cfg = load_config(kind, config)
     dest = Path(out) if out is not None else run_dir / source.stem / EXPORT_NAME
     dest.parent.mkdir(parents=True, exist_ok=True)
-    return _export_run(_build_system(kind, cfg), kind, cfg, run_dir, source, dest)
+    return _export_run(_build_system(kind, cfg), kind, cfg, run_dir, source, dest, state)
 
 
 # ----------------------------------------------------------------------------- entry points
