@@ -535,3 +535,36 @@ def test_datamodule_batches(tmp_path):
     assert dm.datasets["val"].crop == "center" and dm.datasets["val"].hflip == 0.0
     dm.setup("test")
     assert next(iter(dm.test_dataloader()))["image"].shape == (2, 3, 16, 32)
+
+
+def test_datamodule_val_holdout(tmp_path):
+    """val_holdout validates on training samples it keeps out of training, never on test."""
+    names = [f"n{i:02d}" for i in range(20)]
+    make_dataset(tmp_path, names=names, splits={"train": names[:15], "test": names[15:]})
+    dm = WaterSceneDataModule(tmp_path, size="32x16", batch_size=2, val_holdout=4, seed=3)
+    dm.setup("fit")
+    train, val = dm.datasets["train"].names, dm.datasets["val"].names
+    assert len(val) == 4 and len(train) == 11
+    assert sorted(train + val) == names[:15]  # a partition of the training split
+    dm.setup("test")
+    assert dm.datasets["test"].names == names[15:]
+    again = WaterSceneDataModule(tmp_path, size="32x16", val_holdout=4, seed=3)
+    again.setup("fit")
+    assert again.datasets["val"].names == val  # reproducible
+    other = WaterSceneDataModule(tmp_path, size="32x16", val_holdout=4, seed=4)
+    other.setup("fit")
+    assert other.datasets["val"].names != val  # drawn with the dataset's seed
+    plain = WaterSceneDataModule(tmp_path, size="32x16")
+    plain.setup("fit")
+    assert plain.datasets["val"].names == names[15:]  # default: val_split ("test")
+    with pytest.raises(UserError, match="leaves no training samples"):
+        WaterSceneDataModule(tmp_path, val_holdout=15).setup("fit")
+    with pytest.raises(UserError, match="val_holdout"):
+        WaterSceneDataModule(tmp_path, val_holdout=-1)
+
+
+def test_dataset_split_as_name_list(tmp_path):
+    make_dataset(tmp_path, names=["a", "b", "c"])
+    assert WaterSceneDataset(tmp_path, split=["c", "a"]).names == ["c", "a"]
+    with pytest.raises(UserError, match=r"listed in split '<1 names>' but no such image"):
+        WaterSceneDataset(tmp_path, split=["zz"])

@@ -37,6 +37,7 @@ from reflectdepth.training import (
     train_segmentation,
 )
 from reflectdepth.training.depth import photometric_term
+from reflectdepth.training.run import build_datamodule
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 SMALL = {"width": 8, "batch_size": 2, "progress_bar": False, "num_sanity_val_steps": 0}
@@ -176,6 +177,8 @@ def test_config_layers_and_typed_overrides(tmp_path):
     assert cfg.lr == pytest.approx(2e-4) and isinstance(cfg.lr, float)
     assert cfg.size == [96, 48]
     assert load_config("depth", overrides={"max_depth": 80}).max_depth == 80.0
+    held = build_datamodule(load_config("depth", overrides=["val_holdout=3"]), tmp_path)
+    assert held.val_holdout == 3  # the config reaches the DataModule
 
 
 @pytest.mark.parametrize(
@@ -189,6 +192,7 @@ def test_config_layers_and_typed_overrides(tmp_path):
         (["mask_source=predicted"], "needs seg_weights"),
         (["pe_cap=-0.1"], "pe_cap=-0.1: must be > 0"),
         (["pe_cap=high"], "pe_cap='high': expected a number > 0, auto or null"),
+        (["val_holdout=-2"], "val_holdout=-2: must be >= 0"),
     ],
 )
 def test_config_errors_are_clear(overrides, message):

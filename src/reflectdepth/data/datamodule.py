@@ -18,7 +18,7 @@ import lightning.pytorch as pl
 import torch
 from torch.utils.data import DataLoader
 
-from reflectdepth.data.dataset import WaterSceneDataset, parse_size
+from reflectdepth.data.dataset import WaterSceneDataset, deterministic_split, parse_size
 from reflectdepth.errors import UserError
 
 __all__ = ["WaterSceneDataModule"]
@@ -34,6 +34,11 @@ class WaterSceneDataModule(pl.LightningDataModule):
         batch_size: samples per batch (all loaders).
         num_workers: DataLoader worker processes (0 = load in the main process).
         train_split, val_split, test_split: split names or list files (see the dataset).
+        val_holdout: when > 0, validate on this many samples of the training split instead
+            of ``val_split``, and train on the others (drawn reproducibly with
+            :func:`~reflectdepth.data.dataset.deterministic_split` and the dataset's
+            ``seed``). For datasets with only train and test lists: checkpoints chosen by
+            the validation score are then not chosen on the test split.
         crop: ``None``, ``"center"`` or ``"random"`` (random for training only).
         hflip: left-right flip probability for training.
         photometric: probability of a photometric variant (``"image_aug"``) for training.
@@ -51,6 +56,7 @@ class WaterSceneDataModule(pl.LightningDataModule):
         train_split: str | None = "train",
         val_split: str | None = "test",
         test_split: str | None = "test",
+        val_holdout: int = 0,
         crop: str | None = None,
         hflip: float = 0.0,
         photometric: float = 0.0,
@@ -61,6 +67,8 @@ class WaterSceneDataModule(pl.LightningDataModule):
             raise UserError(f"batch_size must be >= 1, got {batch_size}")
         if num_workers < 0:
             raise UserError(f"num_workers must be >= 0, got {num_workers}")
+        if int(val_holdout) != val_holdout or val_holdout < 0:
+            raise UserError(f"val_holdout must be an integer >= 0, got {val_holdout}")
         # save_hyperparameters() reads the arguments from this frame: store the root as a str
         # so checkpoints holding it load with weights_only=True.
         root = str(root)
@@ -68,10 +76,30 @@ class WaterSceneDataModule(pl.LightningDataModule):
         self.size = parse_size(size)
         self.batch_size, self.num_workers = int(batch_size), int(num_workers)
         self.splits = {"train": train_split, "val": val_split, "test": test_split}
+        self.val_holdout = int(val_holdout)
+        self._holdout: tuple[list[str], list[str]] | None = None  # (train, val) names
         self.crop, self.hflip, self.photometric = crop, hflip, photometric
         self.dataset_kwargs: Mapping[str, Any] = dataset_kwargs
         self.datasets: dict[str, WaterSceneDataset] = {}
         self.save_hyperparameters()
+
+    def _split(self, stage: str) -> str | list[str] | None:
+        """The split argument of ``stage``'s dataset (name lists when holding out)."""
+        if self.val_holdout == 0 or stage not in ("train", "val"):
+            return self.splits[stage]
+        if self._holdout is None:
+            names = WaterSceneDataset(
+                self.root, split=self.splits["train"], **self.dataset_kwargs
+            ).names
+            if self.val_holdout >= len(names):
+                raise UserError(
+                    f"val_holdout={self.val_holdout} leaves no training samples "
+                    f"({len(names)} in split {self.splits['train']!r})"
+                )
+            seed = int(self.dataset_kwargs.get("seed", 0))
+            self._holdout = deterministic_split(names, self.val_holdout / len(names), seed)
+        train, val = self._holdout
+        return train if stage == "train" else val
 
     def _dataset(self, stage: str) -> WaterSceneDataset:
         if stage not in self.datasets:
@@ -79,7 +107,7 @@ class WaterSceneDataModule(pl.LightningDataModule):
             crop = self.crop if train or self.crop is None else "center"
             self.datasets[stage] = WaterSceneDataset(
                 self.root,
-                split=self.splits[stage],
+                split=self._split(stage),
                 size=self.size,
                 crop=crop,
                 hflip=self.hflip if train else 0.0,

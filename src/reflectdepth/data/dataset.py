@@ -261,7 +261,8 @@ class WaterSceneDataset(Dataset):
         root: dataset folder.
         split: ``None`` (all samples), a split name (``splits/NAME.txt`` if present; else
             ``"train"``/``"test"`` is the complement of the other list when only that one
-            exists, or else :func:`deterministic_split`), or a path to a list file.
+            exists, or else :func:`deterministic_split`), a path to a list file, or a
+            list/tuple of sample names.
         size: ``(W, H)`` (or ``"WxH"``) output size, ``None`` = size on disk.
         crop: ``None`` resizes to ``size`` directly (aspect may change; K stays exact);
             ``"center"`` / ``"random"`` scale uniformly to cover ``size``, then crop.
@@ -282,7 +283,7 @@ class WaterSceneDataset(Dataset):
     def __init__(
         self,
         root: str | os.PathLike,
-        split: str | os.PathLike | None = None,
+        split: str | os.PathLike | Sequence[str] | None = None,
         size: tuple[int, int] | str | None = None,
         *,
         crop: str | None = None,
@@ -323,6 +324,7 @@ class WaterSceneDataset(Dataset):
         self.require_depth, self.require_mask = require_depth, require_mask
         self.dirs = {**DEFAULT_DIRS, **(dirs or {})}
         self.split = split
+        label = f"<{len(split)} names>" if isinstance(split, (list, tuple)) else split
 
         rgb_files = self._scan_rgb()
         names = self._select(split, sorted(rgb_files), test_fraction, seed)
@@ -333,7 +335,7 @@ class WaterSceneDataset(Dataset):
                 if name not in rgb_files:
                     raise UserError(
                         f"{self.root / self.dirs['rgb'] / name}.*: listed in split "
-                        f"'{split}' but no such image"
+                        f"'{label}' but no such image"
                     )
                 records.append(self._record(name, rgb_files[name], cameras.get(name)))
             except UserError as exc:
@@ -345,7 +347,7 @@ class WaterSceneDataset(Dataset):
             for problem in problems:
                 log.warning("skipping sample: %s", problem)
         if not records:
-            raise UserError(f"{self.root}: no usable samples (split {split!r})")
+            raise UserError(f"{self.root}: no usable samples (split {label!r})")
         self.records: list[_Record] = records
         self._bad: set[int] = set()
 
@@ -367,10 +369,16 @@ class WaterSceneDataset(Dataset):
         return files
 
     def _select(
-        self, split: str | os.PathLike | None, names: list[str], test_fraction: float, seed: int
+        self,
+        split: str | os.PathLike | Sequence[str] | None,
+        names: list[str],
+        test_fraction: float,
+        seed: int,
     ) -> list[str]:
         if split is None:
             return names
+        if isinstance(split, (list, tuple)):
+            return [str(name) for name in split]
         is_name = isinstance(split, str) and not split.endswith(".txt")
         if not (is_name and "/" not in split and os.sep not in split):
             path = Path(split)

@@ -48,6 +48,8 @@ class CommonConfig:
     num_workers: int = 0
     train_split: str = "train"
     val_split: str = "test"
+    # > 0: validate on this many training-split samples (held out of training), not val_split
+    val_holdout: int = 0
     crop: str | None = None  # None (resize to size), "center" or "random" (training only)
     hflip: float = 0.0  # probability of a left-right flip of training samples
     # probability of a colour/tone/blur/noise/JPEG variant as the networks' training input
@@ -100,6 +102,8 @@ class CommonConfig:
                 raise UserError(
                     f"config {key}={getattr(self, key)}: must be a probability in [0, 1]"
                 )
+        if self.val_holdout < 0:
+            raise UserError(f"config val_holdout={self.val_holdout}: must be >= 0")
         if not self.lr > 0:
             raise UserError(f"config lr={self.lr}: must be > 0")
         if self.max_epochs < 1 and self.max_steps < 1:

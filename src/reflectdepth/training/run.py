@@ -161,6 +161,7 @@ def build_datamodule(cfg: CommonConfig, data_dir: str | os.PathLike) -> WaterSce
         num_workers=cfg.num_workers,
         train_split=cfg.train_split,
         val_split=cfg.val_split,
+        val_holdout=cfg.val_holdout,
         crop=cfg.crop,
         hflip=cfg.hflip,
         photometric=cfg.photometric_aug,
