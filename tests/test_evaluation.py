@@ -11,7 +11,12 @@ from helpers import H, write_dataset
 from reflectdepth import io
 from reflectdepth.cli import main
 from reflectdepth.errors import UserError
-from reflectdepth.evaluation import ConstantDepthPredictor, evaluate, format_tables
+from reflectdepth.evaluation import (
+    ConstantDepthPredictor,
+    dry_depth_prior,
+    evaluate,
+    format_tables,
+)
 from reflectdepth.metrics import DEPTH_METRIC_KEYS, SEGMENTATION_METRIC_KEYS
 from reflectdepth.pipeline import Prediction, Predictor
 
@@ -180,3 +185,37 @@ def test_cli_evaluate_bad_data_is_one_line(tmp_path, capsys):
     code = main(["evaluate", "--data", str(tmp_path / "nope"), "--baseline", "constant"])
     err = capsys.readouterr().err
     assert code != 0 and len(err.strip().splitlines()) == 1 and "nope" in err
+
+
+def test_constant_plane_baseline_completes_the_water_with_the_level_plane(dataset):
+    """The fixture's water is the level plane one camera height down: with the GT mask the
+    prior's water is exact (scaled at the scene's scale), the dry wall a constant."""
+    result = evaluate(ConstantDepthPredictor(4.0, plane=True), dataset, gt_mask=True)
+    plain = evaluate(ConstantDepthPredictor(), dataset, gt_mask=True)
+    oracle = result["oracle_gt_mask"]
+    assert oracle["non_reflective"]["abs_rel"] < 1e-6  # a constant on a constant wall
+    assert oracle["entire"]["abs_rel"] < plain["oracle_gt_mask"]["entire"]["abs_rel"] - 0.1
+    # without a mask it is the plain constant
+    assert result["entire"] == pytest.approx(plain["entire"])
+    # the wall is 8 + 4i m, the height 1.5 + i m: 5.33, 4.8, 4.57 heights -> median 4.8
+    at_prior = evaluate(ConstantDepthPredictor(4.8, plane=True), dataset, gt_mask=True)
+    assert at_prior["oracle_gt_mask"]["entire"]["abs_rel"] < oracle["entire"]["abs_rel"]
+    assert result["meta"]["model"] == {"baseline": "constant+level-plane", "depth": 4.0}
+    with pytest.raises(UserError, match="must be > 0"):
+        ConstantDepthPredictor(0.0)
+
+
+def test_dry_depth_prior_and_cli_constant_plane(dataset, tmp_path, capsys):
+    assert dry_depth_prior(dataset, split="test") == pytest.approx(4.8, rel=1e-3)
+    out = tmp_path / "cp.json"
+    code = main(
+        ["evaluate", "--data", str(dataset), "--baseline", "constant-plane", "--gt-mask",
+         "--baseline-depth", "5.6", "--json", str(out), "--no-progress"]
+    )  # fmt: skip
+    assert code == 0
+    assert json.loads(out.read_text())["meta"]["model"]["depth"] == 5.6
+    # the default prior reads the training split, which is empty here: a clear error
+    code = main(["evaluate", "--data", str(dataset), "--baseline", "constant-plane"])
+    assert code != 0 and "no usable samples" in capsys.readouterr().err
+    code = main(["evaluate", "--data", str(dataset), "--baseline-depth", "3"])
+    assert code != 0 and "--baseline-depth is for" in capsys.readouterr().err

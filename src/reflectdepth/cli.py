@@ -226,8 +226,14 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
         help="refinement Adam learning rate (default: 1e-5)",
     )
     p.add_argument(
-        "--baseline", choices=["constant"], default=None,
-        help="evaluate a baseline instead of a model (constant depth everywhere)",
+        "--baseline", choices=["constant", "constant-plane"], default=None,
+        help="evaluate a baseline instead of a model: constant depth everywhere, or (with "
+        "--gt-mask, in its oracle rows) constant dry depth + the level water plane",
+    )  # fmt: skip
+    p.add_argument(
+        "--baseline-depth", type=float, default=None, metavar="HEIGHTS",
+        help="constant-plane: the dry depth in camera heights (default: the median of the "
+        "training split's, from its first 200 images)",
     )  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_evaluate)
@@ -245,8 +251,16 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     if args.refine and args.baseline:
         raise UserError("--refine needs a model, not --baseline")
     _positive_float("--refine-lr", args.refine_lr)
+    _positive_float("--baseline-depth", args.baseline_depth)
+    if args.baseline_depth is not None and args.baseline != "constant-plane":
+        raise UserError("--baseline-depth is for --baseline constant-plane")
     if args.baseline == "constant":
         predictor: object = evaluation.ConstantDepthPredictor()
+    elif args.baseline == "constant-plane":
+        prior = args.baseline_depth
+        if prior is None:
+            prior = evaluation.dry_depth_prior(args.data, "train")
+        predictor = evaluation.ConstantDepthPredictor(prior, plane=True)
     else:
         from reflectdepth.pipeline import Predictor
 

@@ -204,13 +204,24 @@ class ConstantDepthPredictor:
     Water probability 0.5 everywhere (chance level: every pixel is called water, so
     precision is the water fraction); the plane is the level one at unit distance, so with a
     camera height the constant depth is that height in metres.
+
+    With ``plane=True`` (the *constant + level plane* prior) and a water mask given, the
+    water pixels get the depth of the level plane (normal ``(0, 1, 0)``, distance 1, i.e.
+    one camera height; 0 at or above the horizon) and the others ``depth`` camera heights:
+    what the method's plane completion gives with no learning at all, so ``depth`` should be
+    a dataset prior in camera heights (:func:`dry_depth_prior`). Without a mask it is the
+    plain constant.
     """
 
-    def __init__(self, depth: float = 1.0) -> None:
+    def __init__(self, depth: float = 1.0, plane: bool = False) -> None:
+        if not (depth > 0 and math.isfinite(depth)):
+            raise UserError(f"constant baseline depth must be > 0, got {depth}")
         self.value = float(depth)
+        self.plane = bool(plane)
 
     def describe(self) -> dict[str, Any]:
-        return {"baseline": "constant", "depth": self.value}
+        kind = "constant+level-plane" if self.plane else "constant"
+        return {"baseline": kind, "depth": self.value}
 
     def predict(
         self,
@@ -226,15 +237,26 @@ class ConstantDepthPredictor:
         h, w = np.asarray(image).shape[:2]
         scale = 1.0 if camera_height is None else float(camera_height)
         water = np.ones((h, w), bool) if mask is None else np.asarray(mask, bool)
+        K = default_intrinsics(w, h) if K is None else np.asarray(K, np.float64)
+        normal = np.array([0.0, 1.0, 0.0])
         depth = np.full((h, w), self.value * scale, np.float32)
+        network_depth = depth.copy()
+        if self.plane and mask is not None:
+            from reflectdepth import geometry
+
+            plane = geometry.plane_depth(
+                torch.from_numpy(normal)[None], torch.tensor([scale], dtype=torch.float64),
+                torch.from_numpy(K)[None], h, w,
+            )[0, 0].numpy()  # fmt: skip
+            depth = np.where(water, np.minimum(plane, MAX_DEPTH * scale), depth).astype("f4")
         return Prediction(
             depth=depth,
             mask=water,
             water_prob=np.full((h, w), 0.5, np.float32) if mask is None else water.astype("f4"),
-            network_depth=depth.copy(),
-            normal=np.array([0.0, 1.0, 0.0]),
+            network_depth=network_depth,
+            normal=normal,
             distance=scale,
-            K=default_intrinsics(w, h) if K is None else np.asarray(K, np.float64),
+            K=K,
             scale=scale,
             unit="relative" if camera_height is None else "m",
             unit_description="constant baseline",
@@ -242,6 +264,31 @@ class ConstantDepthPredictor:
             mask_source="predicted" if mask is None else "user",
             network_size=(w, h),
         )
+
+
+def dry_depth_prior(data: PathLike, split: str | None = "train", limit: int = 200) -> float:
+    """Median over images of the median GT depth of the non-water pixels, in camera heights.
+
+    The dataset prior of the *constant + level plane* baseline, from the first ``limit``
+    images of ``split`` that have a camera height in ``cameras.json`` (a training split, so
+    the test split is not looked at). Raises :class:`UserError` when none has one.
+    """
+    from reflectdepth.data.dataset import WaterSceneDataset
+
+    dataset = WaterSceneDataset(data, split=split)
+    medians = []
+    for index in range(len(dataset)):
+        if len(medians) >= limit:
+            break
+        sample = dataset[index]
+        height = float(sample["camera_height"])
+        gt = sample["depth"][0]
+        dry = (gt > 0) & (gt <= MAX_DEPTH) & (sample["mask"][0] < 0.5)
+        if math.isfinite(height) and height > 0 and bool(dry.any()):
+            medians.append(float(gt[dry].median()) / height)
+    if not medians:
+        raise UserError(f"{data} (split {split!r}): no image with a camera height and dry GT")
+    return float(np.median(medians))
 
 
 # --------------------------------------------------------------------------------------------
