@@ -190,7 +190,7 @@ def test_cli_evaluate_bad_data_is_one_line(tmp_path, capsys):
 def test_constant_plane_baseline_completes_the_water_with_the_level_plane(dataset):
     """The fixture's water is the level plane one camera height down: with the GT mask the
     prior's water is exact (scaled at the scene's scale), the dry wall a constant."""
-    result = evaluate(ConstantDepthPredictor(4.0, plane=True), dataset, gt_mask=True)
+    result = evaluate(ConstantDepthPredictor(4.0, plane="level"), dataset, gt_mask=True)
     plain = evaluate(ConstantDepthPredictor(), dataset, gt_mask=True)
     oracle = result["oracle_gt_mask"]
     assert oracle["non_reflective"]["abs_rel"] < 1e-6  # a constant on a constant wall
@@ -198,7 +198,7 @@ def test_constant_plane_baseline_completes_the_water_with_the_level_plane(datase
     # without a mask it is the plain constant
     assert result["entire"] == pytest.approx(plain["entire"])
     # the wall is 8 + 4i m, the height 1.5 + i m: 5.33, 4.8, 4.57 heights -> median 4.8
-    at_prior = evaluate(ConstantDepthPredictor(4.8, plane=True), dataset, gt_mask=True)
+    at_prior = evaluate(ConstantDepthPredictor(4.8, plane="level"), dataset, gt_mask=True)
     assert at_prior["oracle_gt_mask"]["entire"]["abs_rel"] < oracle["entire"]["abs_rel"]
     assert result["meta"]["model"] == {"baseline": "constant+level-plane", "depth": 4.0}
     with pytest.raises(UserError, match="must be > 0"):
@@ -214,6 +214,12 @@ def test_dry_depth_prior_and_cli_constant_plane(dataset, tmp_path, capsys):
     )  # fmt: skip
     assert code == 0
     assert json.loads(out.read_text())["meta"]["model"]["depth"] == 5.6
+    code = main(
+        ["evaluate", "--data", str(dataset), "--baseline", "constant-plane", "--gt-mask",
+         "--baseline-depth", "5.6", "--plane", "reflection", "--json", str(out), "--no-progress"]
+    )  # fmt: skip
+    assert code == 0
+    assert json.loads(out.read_text())["meta"]["model"]["baseline"] == "constant+reflection-plane"
     # the default prior reads the training split, which is empty here: a clear error
     code = main(["evaluate", "--data", str(dataset), "--baseline", "constant-plane"])
     assert code != 0 and "no usable samples" in capsys.readouterr().err

@@ -294,3 +294,29 @@ def test_oracle_plane_reproduces_the_synthetic_water_depth(predictor):
     water = s.mask & (s.depth > 0)
     assert water.sum() > 100
     np.testing.assert_allclose(pred.depth[water], s.depth[water], rtol=1e-5)
+
+
+def test_plane_from_the_reflection_replaces_the_pose_nets_normal(weights, predictor):
+    """``plane="reflection"``: the normal comes from the photo's reflection, the distance
+    stays the model's, a given normal still wins, and the source is recorded."""
+    from reflectdepth.data.synth.generate import render_scene
+
+    s = render_scene(2, 256, 128, family="pond", pitch_deg=6.0, roll_deg=2.0, ripple=0.0)
+    mirror = Predictor.from_weights(weights, plane="reflection")
+    pred = mirror.predict(s.rgb, K=s.K, mask=s.mask)
+    net = predictor.predict(s.rgb, K=s.K, mask=s.mask)
+    error = np.degrees(np.arccos(min(abs(pred.normal @ s.plane_normal), 1.0)))
+    assert pred.plane_source == "reflection" and error < 1.0
+    assert net.plane_source == "network" and pred.distance == pytest.approx(net.distance)
+    np.testing.assert_allclose(pred.network_depth, net.network_depth)  # the depth net's output
+    assert pred.to_json()["plane"]["normal_source"] == "reflection"
+    given = mirror.predict(s.rgb, K=s.K, mask=s.mask, plane_normal=[0.0, 1.0, 0.0])
+    assert given.plane_source == "given" and given.normal[1] == pytest.approx(1.0)
+    flat = np.full((H, W, 3), 90, np.uint8)  # no texture, no matches: the network's normal
+    mask = np.zeros((H, W), bool)
+    mask[H // 2 :] = True
+    fallback = mirror.predict(flat, mask=mask)
+    assert fallback.plane_source == "network"
+    np.testing.assert_allclose(fallback.normal, predictor.predict(flat, mask=mask).normal)
+    with pytest.raises(UserError, match="plane must be one of network, reflection"):
+        Predictor.from_weights(weights, plane="imu")

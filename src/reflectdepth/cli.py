@@ -88,6 +88,12 @@ def _add_model_args(p: argparse.ArgumentParser, precision: str = "fp32") -> None
         "BENCHMARKS.md); fp16 on CUDA; auto = bf16 where the CPU or GPU has native bf16, "
         "else fp32",
     )  # fmt: skip
+    p.add_argument(
+        "--plane", choices=["network", "reflection"], default="network",
+        help="the water plane's normal: from the pose network (default, the paper) or from "
+        "the photo's reflection (SIFT matches and their epipole; no network, ~30 ms; the "
+        "network's where too few matches agree)",
+    )  # fmt: skip
 
 
 def _model_kwargs(args: argparse.Namespace) -> dict:
@@ -96,7 +102,8 @@ def _model_kwargs(args: argparse.Namespace) -> dict:
     from reflectdepth.pipeline import resolve_precision
 
     precision = resolve_precision(args.precision, args.device, getattr(args, "runtime", "torch"))
-    return {"precision": precision, "channels_last": precision != "fp32"}
+    options = {"precision": precision, "channels_last": precision != "fp32"}
+    return {**options, "plane": getattr(args, "plane", "network")}
 
 
 def _add_predict(sub: argparse._SubParsersAction) -> None:
@@ -228,7 +235,8 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--baseline", choices=["constant", "constant-plane"], default=None,
         help="evaluate a baseline instead of a model: constant depth everywhere, or (with "
-        "--gt-mask, in its oracle rows) constant dry depth + the level water plane",
+        "--gt-mask, in its oracle rows) constant dry depth + the level water plane (with "
+        "--plane reflection: the plane from the reflection)",
     )  # fmt: skip
     p.add_argument(
         "--baseline-depth", type=float, default=None, metavar="HEIGHTS",
@@ -260,7 +268,8 @@ def _run_evaluate(args: argparse.Namespace) -> int:
         prior = args.baseline_depth
         if prior is None:
             prior = evaluation.dry_depth_prior(args.data, "train")
-        predictor = evaluation.ConstantDepthPredictor(prior, plane=True)
+        plane = "reflection" if args.plane == "reflection" else "level"
+        predictor = evaluation.ConstantDepthPredictor(prior, plane=plane)
     else:
         from reflectdepth.pipeline import Predictor
 

@@ -205,22 +205,26 @@ class ConstantDepthPredictor:
     precision is the water fraction); the plane is the level one at unit distance, so with a
     camera height the constant depth is that height in metres.
 
-    With ``plane=True`` (the *constant + level plane* prior) and a water mask given, the
+    With ``plane="level"`` (the *constant + level plane* prior) and a water mask given, the
     water pixels get the depth of the level plane (normal ``(0, 1, 0)``, distance 1, i.e.
     one camera height; 0 at or above the horizon) and the others ``depth`` camera heights:
     what the method's plane completion gives with no learning at all, so ``depth`` should be
-    a dataset prior in camera heights (:func:`dry_depth_prior`). Without a mask it is the
-    plain constant.
+    a dataset prior in camera heights (:func:`dry_depth_prior`). ``plane="reflection"``
+    takes the normal from the photo's reflection instead
+    (:func:`~reflectdepth.reflection_plane.estimate_plane_normal`; level where too few
+    matches agree). Without a mask it is the plain constant.
     """
 
-    def __init__(self, depth: float = 1.0, plane: bool = False) -> None:
+    def __init__(self, depth: float = 1.0, plane: str | None = None) -> None:
         if not (depth > 0 and math.isfinite(depth)):
             raise UserError(f"constant baseline depth must be > 0, got {depth}")
+        if plane not in (None, "level", "reflection"):
+            raise UserError(f"constant baseline plane must be level or reflection, got {plane!r}")
         self.value = float(depth)
-        self.plane = bool(plane)
+        self.plane = plane
 
     def describe(self) -> dict[str, Any]:
-        kind = "constant+level-plane" if self.plane else "constant"
+        kind = "constant" if self.plane is None else f"constant+{self.plane}-plane"
         return {"baseline": kind, "depth": self.value}
 
     def predict(
@@ -241,8 +245,16 @@ class ConstantDepthPredictor:
         normal = np.array([0.0, 1.0, 0.0])
         depth = np.full((h, w), self.value * scale, np.float32)
         network_depth = depth.copy()
-        if self.plane and mask is not None:
+        source = "network"
+        if self.plane is not None and mask is not None:
             from reflectdepth import geometry
+
+            if self.plane == "reflection":
+                from reflectdepth.reflection_plane import estimate_plane_normal
+
+                found = estimate_plane_normal(np.asarray(image), water, K).normal
+                if found is not None:
+                    normal, source = found, "reflection"
 
             plane = geometry.plane_depth(
                 torch.from_numpy(normal)[None], torch.tensor([scale], dtype=torch.float64),
@@ -263,6 +275,7 @@ class ConstantDepthPredictor:
             camera_height=camera_height,
             mask_source="predicted" if mask is None else "user",
             network_size=(w, h),
+            plane_source=source,
         )
 
 

@@ -58,6 +58,7 @@ MIN_SIDE = 32
 DEFAULT_THRESHOLD = 0.5
 RUNTIMES = ("torch", "onnx")
 PRECISIONS = ("fp32", "bf16", "fp16")
+PLANE_SOURCES = ("network", "reflection")
 #: ``precision="auto"``: bf16 where the device has native bf16 (and the torch runtime runs
 #: the networks), else fp32 -- :func:`resolve_precision`.
 AUTO_PRECISION = "auto"
@@ -252,6 +253,8 @@ class Prediction:
         network_size: ``(W, H)`` the networks ran at.
         refine_steps: test-time refinement steps run (0 = none).
         info: extras (refinement losses...).
+        plane_source: where ``normal`` came from: ``"network"`` (the pose net),
+            ``"reflection"`` (:mod:`reflectdepth.reflection_plane`) or ``"given"``.
     """
 
     depth: np.ndarray
@@ -269,6 +272,7 @@ class Prediction:
     network_size: tuple[int, int]
     refine_steps: int = 0
     info: dict[str, Any] = dataclasses.field(default_factory=dict)
+    plane_source: str = "network"
 
     @property
     def size(self) -> tuple[int, int]:
@@ -287,6 +291,7 @@ class Prediction:
                 "distance": float(self.distance),
                 "unit": self.unit,
                 "convention": "n.X = d, camera frame x right, y down, z forward",
+                "normal_source": self.plane_source,
             },
             "scale": float(self.scale),
             "unit": self.unit,
@@ -390,6 +395,11 @@ class Predictor:
         channels_last: run the networks in the channels-last memory format.
         compile: ``torch.compile`` the networks (inductor with freezing; the first call of
             each input size compiles, seconds to minutes).
+        plane: where the water plane's normal comes from: ``"network"`` (the pose net, the
+            paper) or ``"reflection"`` (:mod:`reflectdepth.reflection_plane`: the epipole of
+            the photo and its reflection, from SIFT matches; the pose net's normal where
+            fewer than 4 matches agree). The distance (the scale) is the pose net's either
+            way; a ``plane_normal`` given to :meth:`predict` overrides both.
 
     The defaults of the last four are the measured winners of ``reflectdepth bench`` on
     CPU (BENCHMARKS.md, "Performance" sections).
@@ -408,6 +418,7 @@ class Predictor:
         precision: str = "fp32",
         channels_last: bool = False,
         compile: bool = False,
+        plane: str = "network",
     ) -> None:
         missing = [name for name in ("depth", "pose") if name not in networks]
         if missing:
@@ -438,6 +449,9 @@ class Predictor:
                 f"(fp16 on CUDA only), got {precision!r} on {self.device}"
             )
         self.runtime, self.precision = runtime, precision
+        if plane not in PLANE_SOURCES:
+            raise UserError(f"plane must be one of {', '.join(PLANE_SOURCES)}, got {plane!r}")
+        self.plane = plane
         self.channels_last, self.compile = bool(channels_last), bool(compile)
         self._infer = self._inference_networks()
 
@@ -736,6 +750,12 @@ class Predictor:
             else:
                 prob = F.interpolate(prob_n, size=(h, w), mode="bilinear", align_corners=False)
                 mask = prob >= self.threshold
+            sources = ["given" if n is not None else "network" for n in plane_normals]
+            if self.plane == "reflection":
+                normal = normal.clone()
+                for i, given in enumerate(plane_normals):
+                    if given is None:
+                        sources[i] = self._reflection_normal(x[i], mask[i, 0], K[i], normal, i)
             depth = F.interpolate(depth_n, size=(h, w), mode="bilinear", align_corners=False)
             completed = geometry.complete_with_plane(
                 depth, mask, normal, distance, K.float(),
@@ -766,9 +786,24 @@ class Predictor:
                     camera_height=None if hgt is None else float(hgt),
                     mask_source="predicted" if user_mask is None else "user",
                     network_size=(int(x_n.shape[-1]), int(x_n.shape[-2])),
+                    plane_source=sources[i],
                 )
             )
         return out
+
+    def _reflection_normal(
+        self, x: torch.Tensor, mask: torch.Tensor, K: torch.Tensor, normal: torch.Tensor, i: int
+    ) -> str:
+        """Put the reflection estimate of image ``x`` (3, H, W) in ``normal[i]``; say which
+        normal image ``i`` got (``"reflection"``, or ``"network"`` when too few matches)."""
+        from reflectdepth.reflection_plane import estimate_plane_normal
+
+        rgb = (x.permute(1, 2, 0).cpu().numpy() * 255.0).round().astype(np.uint8)
+        estimate = estimate_plane_normal(rgb, mask.cpu().numpy(), K.double().cpu().numpy())
+        if estimate.normal is None:
+            return "network"
+        normal[i] = torch.from_numpy(estimate.normal).to(normal)
+        return "reflection"
 
     # ------------------------------------------------------------------ refinement
 

@@ -1,0 +1,204 @@
+"""The water-plane normal from the reflection alone: the epipole of the mirror stereo pair.
+
+The virtual camera's centre is the real one mirrored in the water plane ``{X : n·X = d}``:
+``C' = 2d·n`` (DESIGN.md §2). So a scene point ``X`` seen at pixel ``p`` and its reflection,
+seen at pixel ``q`` (the image of the mirror point ``X' = X + 2(d − n·X)n``), lie on one
+image line through the *epipole* ``e ~ K·C' ~ K·n`` — the vertical vanishing point of the
+water plane — whatever the depth of ``X``. The depth only slides ``q`` along that line; the
+line's direction is the plane's normal. Given correspondences, ``e`` is the common point of
+the lines ``p × q`` (least squares by SVD, RANSAC over pairs) and ``n = K⁻¹e / |K⁻¹e|``.
+For a level camera ``e`` is at infinity straight down (vertical lines); a pitch tilts the
+lines towards a finite point ``f·cot(pitch)`` below the principal point, a roll turns them.
+
+This is the part of the pose that the photometric loss pins down only weakly, because a free
+depth absorbs a pitch error (docs/self_supervision_findings.md §7): here the depth never
+enters. Correspondences come from OpenCV SIFT keypoints of the dry part of the photo matched
+to those of the water part flipped upside down (the virtual view, so that the descriptors
+compare like with like), both contrast-equalised (CLAHE; the reflection is much darker),
+with Lowe's ratio test and the reflection required below its source within a column band.
+No labels, no network, no training: the image, its water mask and ``K``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import cv2
+import numpy as np
+
+__all__ = [
+    "PlaneEstimate",
+    "estimate_plane_normal",
+    "normal_from_correspondences",
+    "reflection_correspondences",
+]
+
+LEVEL = np.array([0.0, 1.0, 0.0])
+"""The normal of a level camera's water plane (OpenCV frame, camera → water)."""
+
+
+@dataclasses.dataclass
+class PlaneEstimate:
+    """Result of :func:`estimate_plane_normal`.
+
+    Attributes:
+        normal: ``(3,)`` unit normal, camera → water (``n_y > 0``), or ``None`` when fewer
+            than ``min_inliers`` correspondences agree.
+        matches: correspondences found.
+        inliers: correspondences within the threshold of the final epipole.
+    """
+
+    normal: np.ndarray | None
+    matches: int
+    inliers: int
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    cos = abs(float(a @ b)) / (np.linalg.norm(a) * np.linalg.norm(b))
+    return float(np.degrees(np.arccos(min(cos, 1.0))))
+
+
+def _offsets(e: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Pixel distance of each ``q`` from the line through ``p`` and the epipole ``e`` (3,)
+    (homogeneous; ``e_z = 0`` is a direction)."""
+    toward = e[:2][None, :] - p * e[2]  # direction p -> e (scaled), also for e at infinity
+    step = q - p
+    cross = np.abs(toward[:, 0] * step[:, 1] - toward[:, 1] * step[:, 0])
+    return cross / np.maximum(np.linalg.norm(toward, axis=1), 1e-12)
+
+
+def _fit(lines: np.ndarray, K_inv: np.ndarray) -> np.ndarray:
+    """Unit normal whose epipole ``K·n`` is the least-squares common point of ``lines``."""
+    _, _, vt = np.linalg.svd(lines)
+    n = K_inv @ vt[-1]
+    n = n / np.linalg.norm(n)
+    return n if n[1] > 0 else -n
+
+
+def normal_from_correspondences(
+    p: np.ndarray,
+    q: np.ndarray,
+    K: np.ndarray,
+    *,
+    threshold_px: float = 1.0,
+    iterations: int = 300,
+    max_tilt_deg: float = 30.0,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Plane normal from reflection correspondences, robustly.
+
+    Args:
+        p: ``(N, 2)`` pixels ``(u, v)`` of scene points in the photo.
+        q: ``(N, 2)`` pixels where the water shows their reflections.
+        K: ``(3, 3)`` intrinsics, pixels.
+        threshold_px: inlier distance of ``q`` from the line through ``p`` and the epipole.
+        iterations: RANSAC samples (pairs of correspondences).
+        max_tilt_deg: hypotheses tilted further than this from level are rejected.
+        seed: RANSAC's random generator seed (deterministic result).
+
+    Returns:
+        ``(normal (3,), inliers (N,) bool)``; the normal (camera → water, ``n_y > 0``) is
+        refitted to all inliers (unless the refit tilts beyond ``max_tilt_deg``). With fewer
+        than 2 correspondences, the level normal and the inliers of it.
+    """
+    p = np.asarray(p, np.float64).reshape(-1, 2)
+    q = np.asarray(q, np.float64).reshape(-1, 2)
+    K = np.asarray(K, np.float64)
+    K_inv = np.linalg.inv(K)
+    ones = np.ones((len(p), 1))
+    lines = np.cross(np.hstack([p, ones]), np.hstack([q, ones]))
+    lines = lines / np.maximum(np.linalg.norm(lines[:, :2], axis=1, keepdims=True), 1e-12)
+    best = LEVEL.copy()
+    best_in = _offsets(K @ best, p, q) < threshold_px
+    if len(p) < 2:
+        return best, best_in
+    rng = np.random.default_rng(seed)
+    for _ in range(iterations):
+        n = _fit(lines[rng.choice(len(p), 2, replace=False)], K_inv)
+        if _angle_deg(n, LEVEL) > max_tilt_deg:
+            continue
+        inliers = _offsets(K @ n, p, q) < threshold_px
+        if inliers.sum() > best_in.sum():
+            best, best_in = n, inliers
+    if best_in.sum() >= 2:
+        refit = _fit(lines[best_in], K_inv)
+        if _angle_deg(refit, LEVEL) <= max_tilt_deg:
+            best = refit
+            best_in = _offsets(K @ best, p, q) < threshold_px
+    return best, best_in
+
+
+def reflection_correspondences(
+    image: np.ndarray,
+    mask: np.ndarray,
+    *,
+    ratio: float = 0.8,
+    column_band: float = 0.15,
+    contrast_threshold: float = 0.01,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Matches between the dry part of ``image`` and its reflection in the water.
+
+    Args:
+        image: ``uint8 (H, W, 3)`` RGB (or ``(H, W)`` gray).
+        mask: ``bool (H, W)`` water.
+        ratio: Lowe's ratio test.
+        column_band: a match's columns may differ by at most this fraction of ``W`` (the
+            epipolar lines are near-vertical for the tilts a water photo has).
+        contrast_threshold: SIFT's detection threshold (low: the reflection is dim).
+
+    Returns:
+        ``p (N, 2)``, ``q (N, 2)``: pixels ``(u, v)`` of the scene point and of its
+        reflection, both in the photo's coordinates (``q`` below ``p``).
+    """
+    gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+    mask = np.asarray(mask, bool)
+    height, width = gray.shape
+    empty = np.zeros((0, 2))
+    if not mask.any() or mask.all():
+        return empty, empty
+    clahe = cv2.createCLAHE(clipLimit=3.0, tileGridSize=(4, 4))
+    sift = cv2.SIFT_create(contrastThreshold=contrast_threshold, edgeThreshold=20)
+    dry = (~mask).astype(np.uint8) * 255
+    water_flipped = np.ascontiguousarray(mask[::-1]).astype(np.uint8) * 255
+    keys_a, desc_a = sift.detectAndCompute(clahe.apply(gray), dry)
+    keys_b, desc_b = sift.detectAndCompute(
+        clahe.apply(np.ascontiguousarray(gray[::-1])), water_flipped
+    )
+    if desc_a is None or desc_b is None or len(keys_a) < 2 or len(keys_b) < 2:
+        return empty, empty
+    p, q = [], []
+    for pair in cv2.BFMatcher(cv2.NORM_L2).knnMatch(desc_a, desc_b, k=2):
+        if len(pair) < 2 or pair[0].distance >= ratio * pair[1].distance:
+            continue
+        a = keys_a[pair[0].queryIdx].pt
+        b = keys_b[pair[0].trainIdx].pt
+        b_photo = (b[0], height - 1 - b[1])  # undo the flip: the reflection's pixel
+        if abs(a[0] - b[0]) < column_band * width and b_photo[1] > a[1]:
+            p.append(a)
+            q.append(b_photo)
+    if not p:
+        return empty, empty
+    return np.asarray(p, np.float64), np.asarray(q, np.float64)
+
+
+def estimate_plane_normal(
+    image: np.ndarray,
+    mask: np.ndarray,
+    K: np.ndarray,
+    *,
+    min_inliers: int = 4,
+    threshold_px: float = 1.0,
+) -> PlaneEstimate:
+    """The water-plane normal of one photo from its reflection (module docstring).
+
+    Args:
+        image: ``uint8 (H, W, 3)`` RGB; mask ``bool (H, W)`` water; ``K`` ``(3, 3)`` pixels.
+        min_inliers: fewer agreeing correspondences give ``normal=None``.
+        threshold_px: RANSAC inlier distance (pixels at the image's resolution).
+    """
+    p, q = reflection_correspondences(image, mask)
+    if len(p) < min_inliers:
+        return PlaneEstimate(None, len(p), 0)
+    normal, inliers = normal_from_correspondences(p, q, K, threshold_px=threshold_px)
+    count = int(inliers.sum())
+    return PlaneEstimate(normal if count >= min_inliers else None, len(p), count)

@@ -1,0 +1,100 @@
+"""The water-plane normal from the reflection: epipole geometry from first principles, and on
+rendered scenes against the generator's exact plane."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from reflectdepth.data.synth.generate import render_scene
+from reflectdepth.evaluation import ConstantDepthPredictor
+from reflectdepth.reflection_plane import (
+    estimate_plane_normal,
+    normal_from_correspondences,
+    reflection_correspondences,
+)
+
+K = np.array([[180.0, 0.0, 127.5], [0.0, 180.0, 63.5], [0.0, 0.0, 1.0]])
+
+
+def angle_deg(a, b):
+    return float(np.degrees(np.arccos(min(abs(a @ b) / np.linalg.norm(a) / np.linalg.norm(b), 1))))
+
+
+def tilted_normal(pitch_deg, roll_deg):
+    """The water normal (camera → water) of a camera pitched and rolled over level water."""
+    p, r = np.radians(pitch_deg), np.radians(roll_deg)
+    n = np.array([0.0, np.cos(p), np.sin(p)])  # pitched down: the water comes up the image
+    c, s = np.cos(r), np.sin(r)
+    return np.array([c * n[0] - s * n[1], s * n[0] + c * n[1], n[2]])
+
+
+def mirror_pairs(n, d, num, seed=0):
+    """Pixels of random scene points above the plane ``n·X = d`` and of their reflections."""
+    rng = np.random.default_rng(seed)
+    X = np.stack([rng.uniform(-8, 8, num), rng.uniform(-3, 0.9 * d, num), rng.uniform(6, 40, num)])
+    X = X[:, n @ X < d - 0.1]  # strictly above the water
+    mirrored = X + 2 * (d - n @ X)[None, :] * n[:, None]  # X' = X + 2(d − n·X) n
+    project = lambda P: (K @ P)[:2] / (K @ P)[2]  # noqa: E731
+    return project(X).T, project(mirrored).T
+
+
+@pytest.mark.parametrize(("pitch", "roll"), [(0.0, 0.0), (7.0, 0.0), (-4.0, 3.0), (12.0, -6.0)])
+def test_exact_correspondences_give_the_plane_whatever_the_depths(pitch, roll):
+    n = tilted_normal(pitch, roll)
+    p, q = mirror_pairs(n, 2.5, 60)
+    estimate, inliers = normal_from_correspondences(p, q, K)
+    assert inliers.all()
+    assert angle_deg(estimate, n) < 1e-6 and estimate[1] > 0  # camera → water
+
+
+def test_outliers_are_rejected():
+    n = tilted_normal(6.0, 2.0)
+    p, q = mirror_pairs(n, 1.5, 80, seed=1)
+    rng = np.random.default_rng(2)
+    bad = rng.random(len(p)) < 0.35
+    q = q.copy()
+    q[bad, 0] += rng.choice([-1, 1], bad.sum()) * rng.uniform(4, 25, bad.sum())
+    estimate, inliers = normal_from_correspondences(p, q, K)
+    assert angle_deg(estimate, n) < 1e-6
+    np.testing.assert_array_equal(inliers, ~bad)
+    again, _ = normal_from_correspondences(p, q, K)
+    np.testing.assert_array_equal(again, estimate)  # deterministic (seeded RANSAC)
+
+
+def test_few_correspondences_give_the_level_plane_or_none():
+    level, _ = normal_from_correspondences(np.zeros((1, 2)), np.ones((1, 2)), K)
+    np.testing.assert_array_equal(level, [0.0, 1.0, 0.0])
+    flat = np.full((64, 128, 3), 120, np.uint8)  # no texture: no matches
+    mask = np.zeros((64, 128), bool)
+    mask[40:] = True
+    found = estimate_plane_normal(flat, mask, K)
+    assert found.normal is None and found.matches == 0
+    p, q = reflection_correspondences(flat, np.zeros((64, 128), bool))
+    assert p.shape == (0, 2) and q.shape == (0, 2)
+
+
+def test_rendered_scenes_recover_the_pitch_and_roll():
+    """Calm water, a tilted camera: the reflection's epipole gives the generator's exact plane
+    far better than the level plane does (the pose net's answer, findings §9)."""
+    errors, level = [], []
+    for seed, family in [(1, "town"), (2, "pond"), (3, "river"), (3, "lake")]:
+        s = render_scene(seed, 256, 128, family=family, pitch_deg=6.0, roll_deg=2.0, ripple=0.0)
+        found = estimate_plane_normal(s.rgb, s.mask, s.K)
+        assert found.normal is not None and found.inliers >= 20
+        p, q = reflection_correspondences(s.rgb, s.mask)
+        assert np.all(q[:, 1] > p[:, 1])  # the reflection lies below its source
+        errors.append(angle_deg(found.normal, s.plane_normal))
+        level.append(angle_deg(np.array([0.0, 1.0, 0.0]), s.plane_normal))
+    assert max(errors) < 1.0 and min(level) > 6.0
+
+
+def test_constant_baseline_with_the_reflection_plane():
+    s = render_scene(2, 256, 128, family="pond", pitch_deg=6.0, roll_deg=2.0, ripple=0.0)
+    pred = ConstantDepthPredictor(10.0, plane="reflection").predict(s.rgb, K=s.K, mask=s.mask)
+    assert pred.plane_source == "reflection" and angle_deg(pred.normal, s.plane_normal) < 1.0
+    level = ConstantDepthPredictor(10.0, plane="level").predict(s.rgb, K=s.K, mask=s.mask)
+    water = s.mask & (s.depth > 0)
+    err = lambda d: np.mean(np.abs(d[water] - s.depth[water]) / s.depth[water])  # noqa: E731
+    height = s.camera_height  # the baseline's plane is one camera height down
+    assert err(pred.depth * height) < 0.05 < err(level.depth * height)
