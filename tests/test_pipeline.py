@@ -320,3 +320,12 @@ def test_plane_from_the_reflection_replaces_the_pose_nets_normal(weights, predic
     np.testing.assert_allclose(fallback.normal, predictor.predict(flat, mask=mask).normal)
     with pytest.raises(UserError, match="plane must be one of network, reflection"):
         Predictor.from_weights(weights, plane="imu")
+    assert predictor.plane == "network"
+
+
+def test_a_model_trained_on_the_reflection_plane_predicts_with_it(tmp_path):
+    nets = {"depth": DepthNet(width=4), "pose": PoseNet()}
+    config = {"input_size": [64, 32], "train_config": {"pose_source": "reflection"}}
+    path = export_networks(tmp_path / "refl", nets, config)
+    assert Predictor.from_weights(path).plane == "reflection"
+    assert Predictor.from_weights(path, plane="network").plane == "network"

@@ -373,6 +373,46 @@ def test_occlusion_option_drops_the_pixels_the_predicted_depth_hides():
     assert float(aware["valid_frac"]) > 0.5 * float(plain["valid_frac"])
 
 
+def rendered_sample(seed: int, family: str) -> dict:
+    """A tilted camera over calm water (render_scene), as a dataset sample."""
+    s = render_scene(seed, 256, 128, family=family, pitch_deg=6.0, roll_deg=2.0, ripple=0.0)
+    return {
+        "image": torch.from_numpy(s.rgb).permute(2, 0, 1).float() / 255.0,
+        "depth": torch.from_numpy(s.depth)[None],
+        "mask": torch.from_numpy(s.mask.astype(np.float32))[None],
+        "K": torch.from_numpy(s.K).float(),
+        "plane_normal": torch.from_numpy(s.plane_normal).float(),
+        "plane_distance": torch.tensor(float(s.plane_distance)),
+        "has_plane": torch.tensor(True),
+        "camera_height": torch.tensor(float(s.camera_height)),
+        "name": f"rendered_{seed}",
+    }
+
+
+def test_pose_source_reflection_warps_with_the_reflection_plane():
+    """``pose_source: reflection``: the warp's pose is the mirror pose of the plane the
+    reflection gives (near the true tilted plane, far from the pose net's level start), at
+    unit distance and without gradient; estimates are cached; predictors of such a model
+    default to the reflection plane."""
+    batch = default_collate([rendered_sample(2, "pond"), rendered_sample(3, "river")])
+    system = DepthSystem(load_config("depth", overrides={**SMALL, "pose_source": "reflection"}))
+    out = system.shared_step(batch)
+    normal, truth = out["pose"]["normal"], batch["plane_normal"]
+    errors = torch.rad2deg(torch.arccos((normal * truth).sum(1).clamp(max=1.0)))
+    level = torch.rad2deg(torch.arccos(truth[:, 1].clamp(max=1.0)))
+    assert bool((errors < 1.0).all()) and bool((level > 6.0).all())
+    R, t = geometry.mirror_pose(normal, torch.ones(2))
+    torch.testing.assert_close(out["pose"]["R"], R)
+    torch.testing.assert_close(out["pose"]["t"], t)
+    assert not out["pose"]["R"].requires_grad and len(system._reflection_normals) == 2
+    out["loss"].backward()  # the depth net still learns through the warp
+    assert any(p.grad is not None for p in system.depth_net.parameters())
+    system.shared_step(batch)
+    assert len(system._reflection_normals) == 2  # cached
+    with pytest.raises(UserError, match="pose_source=reflection is for supervision=self"):
+        load_config("depth", overrides={"pose_source": "reflection", "supervision": "gt"})
+
+
 # ----------------------------------------------------------------------------- depth steps
 
 

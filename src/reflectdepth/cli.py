@@ -89,10 +89,10 @@ def _add_model_args(p: argparse.ArgumentParser, precision: str = "fp32") -> None
         "else fp32",
     )  # fmt: skip
     p.add_argument(
-        "--plane", choices=["network", "reflection"], default="network",
-        help="the water plane's normal: from the pose network (default, the paper) or from "
-        "the photo's reflection (SIFT matches and their epipole; no network, ~30 ms; the "
-        "network's where too few matches agree)",
+        "--plane", choices=["network", "reflection"], default=None,
+        help="the water plane's normal: from the pose network (the paper) or from the "
+        "photo's reflection (SIFT matches and their epipole; no network, ~35 ms; the "
+        "network's where too few matches agree); default: what the model was trained with",
     )  # fmt: skip
 
 
@@ -103,7 +103,7 @@ def _model_kwargs(args: argparse.Namespace) -> dict:
 
     precision = resolve_precision(args.precision, args.device, getattr(args, "runtime", "torch"))
     options = {"precision": precision, "channels_last": precision != "fp32"}
-    return {**options, "plane": getattr(args, "plane", "network")}
+    return {**options, "plane": getattr(args, "plane", None)}
 
 
 def _add_predict(sub: argparse._SubParsersAction) -> None:

@@ -488,9 +488,12 @@ class Predictor:
         size = network_size
         if size is None and config.get("input_size"):
             size = tuple(int(v) for v in config["input_size"])
+        train = config.get("train_config") or {}
         if threshold is None:
-            train = config.get("train_config") or {}
             threshold = float(train.get("seg_threshold", train.get("threshold", DEFAULT_THRESHOLD)))
+        if options.get("plane") is None:  # a model trained on the reflection plane uses it
+            trained_on = train.get("pose_source") == "reflection"
+            options["plane"] = "reflection" if trained_on else "network"
         return cls(networks, size, threshold, config, [str(p) for p in paths], device, **options)
 
     # ------------------------------------------------------------------ description

@@ -33,6 +33,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "supervision": ("self", "gt"),
     "pose_supervision": ("self", "gt"),
     "pose_optimizer": ("sgd", "adam"),
+    "pose_source": ("network", "reflection"),
     "up_mode": ("bilinear", "transpose"),
     "crop": (None, "center", "random"),
 }
@@ -158,6 +159,11 @@ class DepthConfig(CommonConfig):
     # GT plane (chord ||n - n_gt|| + |ln d|, weight pose_weight) - synthetic supervision
     pose_supervision: str = "self"
     pose_weight: float = 1.0
+    # the warp's mirror pose: "network" (the PoseNet, the paper) or "reflection" (each image's
+    # plane normal from its reflection's epipole, reflectdepth.reflection_plane, at unit
+    # distance; no labels, no gradient; the PoseNet's where too few matches agree). Models
+    # trained so predict with the reflection plane by default.
+    pose_source: str = "network"
     # water mask used for training
     mask_source: str = "gt"  # "gt" or "predicted" (frozen segmentation net, seg_weights)
     seg_weights: str | None = None
@@ -188,6 +194,8 @@ class DepthConfig(CommonConfig):
             raise UserError(f"config init_depth={self.init_depth}: must lie in (min, max)_depth")
         if not self.pose_lr > 0:
             raise UserError(f"config pose_lr={self.pose_lr}: must be > 0")
+        if self.pose_source == "reflection" and self.supervision != "self":
+            raise UserError("config pose_source=reflection is for supervision=self")
         if self.mask_source == "predicted" and not self.seg_weights:
             raise UserError("config mask_source=predicted needs seg_weights=PATH (seg.safetensors)")
 

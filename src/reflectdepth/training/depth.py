@@ -32,10 +32,12 @@ judged at the scale of the scene), plus the plane-normal error against the GT pl
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Mapping
 from typing import Any
 
 import lightning.pytorch as pl
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -178,6 +180,8 @@ class DepthSystem(pl.LightningModule):
         self.seg_net = None
         if config.mask_source == "predicted":
             self.seg_net = load_segmentation_net(str(config.seg_weights))
+        # pose_source="reflection": plane normal (or None) per image content
+        self._reflection_normals: dict[bytes, np.ndarray | None] = {}
         self.val_metrics = {
             r: DepthMetricAccumulator(median_scaling=True, max_depth=config.max_eval_depth)
             for r in REGIONS
@@ -253,6 +257,8 @@ class DepthSystem(pl.LightningModule):
         seen_real = real if seen is image else seen * (1.0 - mask)
         pose = self.pose_net(seen_real, geometry.flip_vertical(seen, K))
         self._check_pose(pose)
+        if self.cfg.pose_source == "reflection":
+            pose = self._reflection_pose(image, mask, K, pose)
         result.update(pose=pose, real=real)
         pose_terms: dict[str, torch.Tensor] = {}
         if self.cfg.pose_supervision == "gt":
@@ -302,6 +308,37 @@ class DepthSystem(pl.LightningModule):
                 loss = loss + self.cfg.pose_weight * pose_terms["pose_loss"]
         result.update(loss=loss, photometric=photometric, smoothness=smooth, photos=photos)
         return {**result, **pose_terms}
+
+    def _reflection_pose(
+        self,
+        image: torch.Tensor,
+        mask: torch.Tensor,
+        K: torch.Tensor,
+        pose: Mapping[str, torch.Tensor],
+    ) -> dict[str, torch.Tensor]:
+        """``pose_source="reflection"``: the mirror pose of each image's plane as its
+        reflection gives it (:func:`~reflectdepth.reflection_plane.estimate_plane_normal` on
+        the clean ``image`` (B, 3, H, W) with ``mask`` (B, 1, H, W) and ``K`` (B, 3, 3)), at
+        unit distance, without gradient; the pose net's normal where too few matches agree.
+        Estimates are cached by image content (the same photo recurs every epoch)."""
+        from reflectdepth.reflection_plane import estimate_plane_normal
+
+        normal = pose["normal"].detach().float().clone()
+        rgbs = (image.detach().permute(0, 2, 3, 1).float().cpu().numpy() * 255.0).round()
+        masks = mask.detach()[:, 0].cpu().numpy() > 0.5
+        Ks = K.detach().double().cpu().numpy()
+        for i in range(len(normal)):
+            rgb = rgbs[i].astype(np.uint8)
+            key = hashlib.sha1(rgb.tobytes() + masks[i].tobytes() + Ks[i].tobytes()).digest()
+            if key not in self._reflection_normals:
+                found = estimate_plane_normal(rgb, masks[i], Ks[i]).normal
+                self._reflection_normals[key] = found
+            found = self._reflection_normals[key]
+            if found is not None:
+                normal[i] = torch.from_numpy(found).to(normal)
+        distance = torch.ones_like(normal[:, 0])
+        R, t = geometry.mirror_pose(normal, distance)
+        return {**pose, "normal": normal, "distance": distance, "R": R, "t": t}
 
     def _pose_terms(
         self, batch: Mapping[str, Any], pose: Mapping[str, torch.Tensor]
