@@ -327,5 +327,5 @@ def test_a_model_trained_on_the_reflection_plane_predicts_with_it(tmp_path):
     nets = {"depth": DepthNet(width=4), "pose": PoseNet()}
     config = {"input_size": [64, 32], "train_config": {"pose_source": "reflection"}}
     path = export_networks(tmp_path / "refl", nets, config)
-    assert Predictor.from_weights(path).plane == "reflection"
+    assert Predictor.from_weights(path).describe()["plane"] == "reflection"
     assert Predictor.from_weights(path, plane="network").plane == "network"

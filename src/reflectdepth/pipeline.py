@@ -527,6 +527,7 @@ class Predictor:
             "device": str(self.device),
             "runtime": self.runtime,
             "precision": self.precision,
+            "plane": self.plane,
         }
 
     # ------------------------------------------------------------------ prediction
