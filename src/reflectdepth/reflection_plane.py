@@ -7,8 +7,9 @@ image line through the *epipole* ``e ~ K·C' ~ K·n`` — the vertical vanishing
 water plane — whatever the depth of ``X``. The depth only slides ``q`` along that line; the
 line's direction is the plane's normal. Given correspondences, ``e`` is the common point of
 the lines ``p × q`` (least squares by SVD, RANSAC over pairs) and ``n = K⁻¹e / |K⁻¹e|``.
-For a level camera ``e`` is at infinity straight down (vertical lines); a pitch tilts the
-lines towards a finite point ``f·cot(pitch)`` below the principal point, a roll turns them.
+For a level camera ``e`` is at infinity straight down (vertical lines); a pitch makes the
+lines meet at a finite point ``f·cot|pitch|`` below (looking down) or above (looking up)
+the principal point; a roll turns them.
 
 This is the part of the pose that the photometric loss pins down only weakly, because a free
 depth absorbs a pitch error (docs/self_supervision_findings.md §7): here the depth never
