@@ -13,23 +13,31 @@ masks, the images as stored.
 from __future__ import annotations
 
 import argparse
-import json
-import platform
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
-from reflectdepth import geometry
-from reflectdepth.data.dataset import WaterSceneDataset
-from reflectdepth.evaluation import MAX_DEPTH, dry_depth_prior, image_to_uint8
-from reflectdepth.metrics import DepthMetricAccumulator
-from reflectdepth.reflection_plane import LEVEL, estimate_plane_normal
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from _report import machine  # noqa: E402
 
-def angle_deg(a: np.ndarray, b: np.ndarray) -> float:
-    cos = abs(float(a @ b)) / (np.linalg.norm(a) * np.linalg.norm(b))
-    return float(np.degrees(np.arccos(min(cos, 1.0))))
+from reflectdepth import io  # noqa: E402
+from reflectdepth.data.dataset import WaterSceneDataset  # noqa: E402
+from reflectdepth.evaluation import (  # noqa: E402
+    MAX_DEPTH,
+    ConstantDepthPredictor,
+    dry_depth_prior,
+    image_to_uint8,
+)
+from reflectdepth.metrics import DepthMetricAccumulator  # noqa: E402
+from reflectdepth.reflection_plane import (  # noqa: E402
+    LEVEL,
+    estimate_plane_normal,
+    normal_angle_deg,
+)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -45,6 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     dataset = WaterSceneDataset(args.data, split=args.split)
     n = len(dataset) if args.limit is None else min(args.limit, len(dataset))
     prior = dry_depth_prior(args.data, args.prior_split)
+    baseline = ConstantDepthPredictor(prior, plane="level")
     priors = {k: DepthMetricAccumulator(True, MAX_DEPTH) for k in ("level", "reflection", "gt")}
     rows, seconds = [], 0.0
     for i in range(n):
@@ -59,21 +68,17 @@ def main(argv: list[str] | None = None) -> int:
         seconds += time.perf_counter() - start
         truth = s["plane_normal"].double().numpy()
         normal = LEVEL if found.normal is None else found.normal
-        gt, water = s["depth"][None].float(), s["mask"][None] > 0.5
+        gt = s["depth"][None].float()
         for key, n_ in (("level", LEVEL), ("reflection", normal), ("gt", truth)):
-            plane = geometry.plane_depth(
-                torch.from_numpy(n_)[None], torch.ones(1, dtype=torch.float64),
-                s["K"].double()[None], *gt.shape[-2:],
-            ).float()  # fmt: skip
-            depth = torch.where(water, plane.clamp(max=MAX_DEPTH), torch.full_like(plane, prior))
-            priors[key].update(depth, gt)
+            depth = baseline.predict(image, K=K, mask=mask, plane_normal=n_).depth
+            priors[key].update(torch.from_numpy(depth)[None, None], gt)
         rows.append({
             "name": s["name"],
             "found": found.normal is not None,
             "matches": found.matches,
             "inliers": found.inliers,
-            "error_deg": angle_deg(normal, truth),
-            "level_error_deg": angle_deg(LEVEL, truth),
+            "error_deg": normal_angle_deg(normal, truth),
+            "level_error_deg": normal_angle_deg(LEVEL, truth),
         })  # fmt: skip
     if not rows:
         raise SystemExit(f"{args.data}: no image of split {args.split!r} has a GT plane")
@@ -92,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
         "ms_per_image": 1000.0 * seconds / len(rows),
         "dry_prior_camera_heights": prior,
         "constant_plane_entire_abs_rel": {k: a.compute()["abs_rel"] for k, a in priors.items()},
-        "machine": f"{platform.processor() or platform.machine()}, {platform.system()}",
+        "machine": machine(),
     }
     print(
         f"{summary['images']} images of {args.data} ({args.split}); a plane found on "
@@ -108,8 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         + ", ".join(f"{k} {v:.3f}" for k, v in summary["constant_plane_entire_abs_rel"].items())
     )
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"summary": summary, "rows": rows, "args": vars(args)}, f, indent=1)
+        io.write_json(args.json, {"summary": summary, "rows": rows, "args": vars(args)})
     return 0
 
 

@@ -16,11 +16,11 @@ Per test image (GT water mask given to the model, GT depth in (0, max_depth]):
 from __future__ import annotations
 
 import argparse
-import json
 
 import numpy as np
 import torch
 
+from reflectdepth import io
 from reflectdepth.data.dataset import WaterSceneDataset
 from reflectdepth.evaluation import image_to_uint8
 from reflectdepth.metrics import depth_metrics
@@ -73,8 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     for k, v in means.items():
         print(f"  {k:>10}: {v:.3f}")
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"means": means, "rows": rows, "args": vars(args)}, f, indent=1)
+        io.write_json(args.json, {"means": means, "rows": rows, "args": vars(args)})
     return 0
 
 

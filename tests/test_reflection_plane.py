@@ -98,3 +98,7 @@ def test_constant_baseline_with_the_reflection_plane():
     err = lambda d: np.mean(np.abs(d[water] - s.depth[water]) / s.depth[water])  # noqa: E731
     height = s.camera_height  # the baseline's plane is one camera height down
     assert err(pred.depth * height) < 0.05 < err(level.depth * height)
+    given = ConstantDepthPredictor(10.0, plane="level").predict(
+        s.rgb, K=s.K, mask=s.mask, plane_normal=s.plane_normal
+    )
+    assert given.plane_source == "given" and err(given.depth * height) < 1e-4  # the exact plane

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from reflectdepth import geometry
 from reflectdepth.errors import UserError
 from reflectdepth.metrics import (
     DEPTH_METRIC_KEYS,
@@ -212,7 +213,8 @@ class ConstantDepthPredictor:
     a dataset prior in camera heights (:func:`dry_depth_prior`). ``plane="reflection"``
     takes the normal from the photo's reflection instead
     (:func:`~reflectdepth.reflection_plane.estimate_plane_normal`; level where too few
-    matches agree). Without a mask it is the plain constant.
+    matches agree); a ``plane_normal`` given to :meth:`predict` replaces either. Without a
+    mask it is the plain constant.
     """
 
     def __init__(self, depth: float = 1.0, plane: str | None = None) -> None:
@@ -247,15 +249,15 @@ class ConstantDepthPredictor:
         network_depth = depth.copy()
         source = "network"
         if self.plane is not None and mask is not None:
-            from reflectdepth import geometry
-
-            if self.plane == "reflection":
+            if plane_normal is not None:
+                normal = np.asarray(plane_normal, np.float64)
+                normal, source = normal / np.linalg.norm(normal), "given"
+            elif self.plane == "reflection":
                 from reflectdepth.reflection_plane import estimate_plane_normal
 
                 found = estimate_plane_normal(np.asarray(image), water, K).normal
                 if found is not None:
                     normal, source = found, "reflection"
-
             plane = geometry.plane_depth(
                 torch.from_numpy(normal)[None], torch.tensor([scale], dtype=torch.float64),
                 torch.from_numpy(K)[None], h, w,

@@ -30,6 +30,7 @@ import numpy as np
 __all__ = [
     "PlaneEstimate",
     "estimate_plane_normal",
+    "normal_angle_deg",
     "normal_from_correspondences",
     "reflection_correspondences",
 ]
@@ -54,7 +55,8 @@ class PlaneEstimate:
     inliers: int
 
 
-def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+def normal_angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    """Angle in degrees between two plane normals ``(3,)`` (sign-insensitive)."""
     cos = abs(float(a @ b)) / (np.linalg.norm(a) * np.linalg.norm(b))
     return float(np.degrees(np.arccos(min(cos, 1.0))))
 
@@ -116,14 +118,14 @@ def normal_from_correspondences(
     rng = np.random.default_rng(seed)
     for _ in range(iterations):
         n = _fit(lines[rng.choice(len(p), 2, replace=False)], K_inv)
-        if _angle_deg(n, LEVEL) > max_tilt_deg:
+        if normal_angle_deg(n, LEVEL) > max_tilt_deg:
             continue
         inliers = _offsets(K @ n, p, q) < threshold_px
         if inliers.sum() > best_in.sum():
             best, best_in = n, inliers
     if best_in.sum() >= 2:
         refit = _fit(lines[best_in], K_inv)
-        if _angle_deg(refit, LEVEL) <= max_tilt_deg:
+        if normal_angle_deg(refit, LEVEL) <= max_tilt_deg:
             best = refit
             best_in = _offsets(K @ best, p, q) < threshold_px
     return best, best_in
