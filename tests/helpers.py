@@ -38,3 +38,16 @@ def write_dataset(root, num=3, heights=True, seed=0):
     (root / "splits" / "test.txt").write_text("\n".join(names) + "\n")
     (root / "splits" / "train.txt").write_text("")
     return names
+
+
+def texture_lookup(tex: np.ndarray, a: np.ndarray, b: np.ndarray, spacing: float) -> np.ndarray:
+    """Bilinear, periodic lookup of a (3, n, n) texture at world coordinates (a, b)."""
+    n = tex.shape[1]
+    fa, fb = a / spacing, b / spacing
+    i0, j0 = np.floor(fa).astype(int), np.floor(fb).astype(int)
+    wa, wb = fa - i0, fb - j0
+    out = np.zeros((3, *a.shape), np.float32)
+    for di, wi in ((0, 1 - wa), (1, wa)):
+        for dj, wj in ((0, 1 - wb), (1, wb)):
+            out += tex[:, (j0 + dj) % n, (i0 + di) % n] * (wi * wj)
+    return out

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from helpers import texture_lookup
 from torch.utils.data import DataLoader, Dataset, default_collate
 
 from reflectdepth import geometry, io
@@ -54,19 +55,6 @@ def _one_thread():
 # ----------------------------------------------------------------------------- scenes
 
 
-def _texture_lookup(tex: np.ndarray, a: np.ndarray, b: np.ndarray, spacing: float) -> np.ndarray:
-    """Bilinear, periodic lookup of a (3, n, n) texture at world coordinates (a, b)."""
-    n = tex.shape[1]
-    fa, fb = a / spacing, b / spacing
-    i0, j0 = np.floor(fa).astype(int), np.floor(fb).astype(int)
-    wa, wb = fa - i0, fb - j0
-    out = np.zeros((3, *a.shape), np.float32)
-    for di, wi in ((0, 1 - wa), (1, wa)):
-        for dj, wj in ((0, 1 - wb), (1, wb)):
-            out += tex[:, (j0 + dj) % n, (i0 + di) % n] * (wi * wj)
-    return out
-
-
 def analytic_scene(width: int = 64, height: int = 32, seed: int = 0, darken: float = 0.7) -> dict:
     """A level camera at unit height over the water plane y = 1 (y down, camera heights).
 
@@ -93,7 +81,7 @@ def analytic_scene(width: int = 64, height: int = 32, seed: int = 0, darken: flo
         for z, x0, x1, top, tex, texel in walls:
             x, y = z * rx, centre_y + z * ry
             hit = (x >= x0) & (x <= x1) & (y >= top) & (y <= 1.0) & (z < best)
-            colour = np.where(hit[None], _texture_lookup(tex, x + 100, y + 100, texel), colour)
+            colour = np.where(hit[None], texture_lookup(tex, x + 100, y + 100, texel), colour)
             best = np.where(hit, z, best)
         return colour, best
 

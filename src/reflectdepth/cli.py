@@ -94,6 +94,12 @@ def _add_model_args(p: argparse.ArgumentParser, precision: str = "fp32") -> None
         "photo's reflection (SIFT matches and their epipole; no network, ~35 ms; the "
         "network's where too few matches agree); default: what the model was trained with",
     )  # fmt: skip
+    p.add_argument(
+        "--level", choices=["network", "photometric"], default=None,
+        help="the dry depth's overall level: the network's own, or each photo's photometric "
+        "level (a plane sweep of its reflection through the water plane; ~0.1 s); default: "
+        "what the model was trained with",
+    )  # fmt: skip
 
 
 def _model_kwargs(args: argparse.Namespace) -> dict:
@@ -103,7 +109,7 @@ def _model_kwargs(args: argparse.Namespace) -> dict:
 
     precision = resolve_precision(args.precision, args.device, getattr(args, "runtime", "torch"))
     options = {"precision": precision, "channels_last": precision != "fp32"}
-    return {**options, "plane": getattr(args, "plane", None)}
+    return {**options, "plane": getattr(args, "plane", None), "level": getattr(args, "level", None)}
 
 
 def _add_predict(sub: argparse._SubParsersAction) -> None:
@@ -233,10 +239,11 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
         help="refinement Adam learning rate (default: 1e-5)",
     )
     p.add_argument(
-        "--baseline", choices=["constant", "constant-plane"], default=None,
+        "--baseline", choices=["constant", "constant-plane", "photometric-level"], default=None,
         help="evaluate a baseline instead of a model: constant depth everywhere, or (with "
         "--gt-mask, in its oracle rows) constant dry depth + the level water plane (with "
-        "--plane reflection: the plane from the reflection)",
+        "--plane reflection: the plane from the reflection); photometric-level: the dry "
+        "constant is each photo's own level from a plane sweep of its reflection (no learning)",
     )  # fmt: skip
     p.add_argument(
         "--baseline-depth", type=float, default=None, metavar="HEIGHTS",
@@ -270,6 +277,9 @@ def _run_evaluate(args: argparse.Namespace) -> int:
             prior = evaluation.dry_depth_prior(args.data, "train")
         plane = "reflection" if args.plane == "reflection" else "level"
         predictor = evaluation.ConstantDepthPredictor(prior, plane=plane)
+    elif args.baseline == "photometric-level":
+        plane = "reflection" if args.plane == "reflection" else "level"
+        predictor = evaluation.ConstantDepthPredictor(plane=plane, photometric_level=True)
     else:
         from reflectdepth.pipeline import Predictor
 

@@ -215,19 +215,51 @@ class ConstantDepthPredictor:
     (:func:`~reflectdepth.reflection_plane.estimate_plane_normal`; level where too few
     matches agree); a ``plane_normal`` given to :meth:`predict` replaces either. Without a
     mask it is the plain constant.
+
+    ``photometric_level=True`` (needs a ``plane``) replaces the dataset prior by each photo's
+    own level: the dry depth is
+    :func:`~reflectdepth.reflection_level.photometric_level` of the photo through the mirror
+    pose of its plane at unit distance — a plane sweep of the reflection, with no learning
+    and no labels (a mask and the plane normal are all it uses).
     """
 
-    def __init__(self, depth: float = 1.0, plane: str | None = None) -> None:
+    def __init__(
+        self, depth: float = 1.0, plane: str | None = None, photometric_level: bool = False
+    ) -> None:
         if not (depth > 0 and math.isfinite(depth)):
             raise UserError(f"constant baseline depth must be > 0, got {depth}")
         if plane not in (None, "level", "reflection"):
             raise UserError(f"constant baseline plane must be level or reflection, got {plane!r}")
+        if photometric_level and plane is None:
+            raise UserError("the photometric-level baseline needs a plane (level or reflection)")
         self.value = float(depth)
         self.plane = plane
+        self.photometric_level = bool(photometric_level)
 
     def describe(self) -> dict[str, Any]:
+        if self.photometric_level:
+            return {"baseline": f"photometric-level+{self.plane}-plane"}
         kind = "constant" if self.plane is None else f"constant+{self.plane}-plane"
         return {"baseline": kind, "depth": self.value}
+
+    def _level(
+        self, image: np.ndarray, water: np.ndarray, K: np.ndarray, normal: np.ndarray
+    ) -> float:
+        """The photo's photometric level in camera heights (plane at unit distance)."""
+        from reflectdepth.reflection_level import (
+            LEVEL_HYPOTHESES,
+            LEVEL_RANGE,
+            level_grid,
+            photometric_level,
+        )
+
+        rgb = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)[None].float() / 255.0
+        R, t = geometry.mirror_pose(torch.from_numpy(normal).float()[None], torch.ones(1))
+        found = photometric_level(
+            rgb, torch.from_numpy(water)[None, None].float(), torch.from_numpy(K).float()[None],
+            R, t, level_grid(*LEVEL_RANGE, LEVEL_HYPOTHESES),
+        )  # fmt: skip
+        return float(found.level[0])
 
     def predict(
         self,
@@ -258,6 +290,10 @@ class ConstantDepthPredictor:
                 found = estimate_plane_normal(np.asarray(image), water, K).normal
                 if found is not None:
                     normal, source = found, "reflection"
+            if self.photometric_level:
+                level = self._level(np.asarray(image), water, K, normal)
+                depth = np.full((h, w), level * scale, np.float32)
+                network_depth = depth.copy()
             plane = geometry.plane_depth(
                 torch.from_numpy(normal)[None], torch.tensor([scale], dtype=torch.float64),
                 torch.from_numpy(K)[None], h, w,

@@ -3,8 +3,9 @@
 Pure, batched functions on ``(B, C, H, W)`` float tensors: PASSIM (the paper's photometric
 adaptive SSIM), SSIM, L1 / SmoothL1, the photometric re-projection error that combines them,
 edge-aware smoothness and Dice. Image losses return **per-pixel maps**; the one reduction over
-valid pixels is :func:`masked_mean`, so callers decide what counts. All window statistics come
-from :func:`local_moments`, one separable depthwise convolution over five stacked maps with
+valid pixels is :func:`masked_mean`, so callers decide what counts (:func:`photometric_term`
+builds the training's truncated photometric term on it). All window statistics come from
+:func:`local_moments`, one separable depthwise convolution over five stacked maps with
 reflection padding, so every map keeps the input's ``H × W``. Images are expected in ``[0, 1]``
 (the default epsilons assume that range). Half-precision inputs are evaluated in float32 with
 autocast disabled, because second moments cancel catastrophically in 16 bits.
@@ -280,6 +281,39 @@ def masked_mean(values: torch.Tensor, valid: torch.Tensor | None = None) -> torc
     weights = valid.to(values.dtype).expand_as(values)
     selected = torch.where(weights > 0, values, torch.zeros_like(values))
     return (selected * weights).sum() / weights.sum().clamp_min(torch.finfo(values.dtype).tiny)
+
+
+def photometric_term(
+    pe: torch.Tensor,
+    valid: torch.Tensor,
+    keep: torch.Tensor,
+    pe_cap: float | torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Reduce a photometric error map to the training term -> ``(loss, capped_frac)``.
+
+    Args:
+        pe: ``(B, 1, H, W)`` per-pixel photometric error.
+        valid: ``(B, 1, H, W)`` 1 where the reflection sample exists (``reflection_warp``).
+        keep: ``(B, 1, H, W)`` 1 on non-water pixels (the pixels the loss is about).
+        pe_cap: ``None``: the mean of ``pe`` over ``valid·keep`` (paper; ``capped_frac`` is
+            ``None``). A number τ (float or 0-d tensor, no gradient): the truncated loss
+            ``cost = min(pe, τ)`` on valid pixels and ``cost = τ`` on invalid ones, averaged
+            over **all** ``keep`` pixels — a fixed cost, not a smaller denominator, so moving a
+            pixel out of the valid set or onto a no-correspondence match cannot lower the loss.
+
+    Returns:
+        The scalar loss, and for a cap the fraction of ``keep`` pixels that cost τ (invalid or
+        ``pe ≥ τ``; detached).
+    """
+    if pe_cap is None:
+        return masked_mean(pe, valid * keep), None
+    cap = torch.as_tensor(pe_cap, dtype=pe.dtype, device=pe.device).detach()
+    ok = (valid * keep) > 0.5
+    cost = torch.where(ok, torch.minimum(pe, cap), cap.expand_as(pe))
+    loss = masked_mean(cost, keep)
+    capped = (~ok | (pe >= cap)) & (keep > 0.5)
+    frac = capped.sum().to(pe.dtype) / (keep > 0.5).sum().clamp_min(1).to(pe.dtype)
+    return loss, frac.detach()
 
 
 def _mean_or_zero(t: torch.Tensor) -> torch.Tensor:

@@ -59,6 +59,7 @@ DEFAULT_THRESHOLD = 0.5
 RUNTIMES = ("torch", "onnx")
 PRECISIONS = ("fp32", "bf16", "fp16")
 PLANE_SOURCES = ("network", "reflection")
+LEVEL_SOURCES = ("network", "photometric")
 #: ``precision="auto"``: bf16 where the device has native bf16 (and the torch runtime runs
 #: the networks), else fp32 -- :func:`resolve_precision`.
 AUTO_PRECISION = "auto"
@@ -419,6 +420,7 @@ class Predictor:
         channels_last: bool = False,
         compile: bool = False,
         plane: str = "network",
+        level: str = "network",
     ) -> None:
         missing = [name for name in ("depth", "pose") if name not in networks]
         if missing:
@@ -452,6 +454,9 @@ class Predictor:
         if plane not in PLANE_SOURCES:
             raise UserError(f"plane must be one of {', '.join(PLANE_SOURCES)}, got {plane!r}")
         self.plane = plane
+        if level not in LEVEL_SOURCES:
+            raise UserError(f"level must be one of {', '.join(LEVEL_SOURCES)}, got {level!r}")
+        self.level = level
         self.channels_last, self.compile = bool(channels_last), bool(compile)
         self._infer = self._inference_networks()
 
@@ -494,6 +499,8 @@ class Predictor:
         if options.get("plane") is None:  # a model trained on the reflection plane uses it
             trained_on = train.get("pose_source") == "reflection"
             options["plane"] = "reflection" if trained_on else "network"
+        if options.get("level") is None:  # and one trained on the photometric level uses it
+            options["level"] = str(train.get("depth_level", "network"))
         return cls(networks, size, threshold, config, [str(p) for p in paths], device, **options)
 
     # ------------------------------------------------------------------ description
@@ -528,6 +535,7 @@ class Predictor:
             "runtime": self.runtime,
             "precision": self.precision,
             "plane": self.plane,
+            "level": self.level,
         }
 
     # ------------------------------------------------------------------ prediction
@@ -760,6 +768,11 @@ class Predictor:
                 for i, given in enumerate(plane_normals):
                     if given is None:
                         sources[i] = self._reflection_normal(x[i], mask[i, 0], K[i], normal, i)
+            if self.level == "photometric":
+                mask_small = F.interpolate(mask.float(), size=x_n.shape[-2:], mode="area") > 0.5
+                depth_n = depth_n * self._level_factors(
+                    x_n, mask_small, K_n, normal, distance, depth_n
+                )
             depth = F.interpolate(depth_n, size=(h, w), mode="bilinear", align_corners=False)
             completed = geometry.complete_with_plane(
                 depth, mask, normal, distance, K.float(),
@@ -808,6 +821,49 @@ class Predictor:
             return "network"
         normal[i] = torch.from_numpy(estimate.normal).to(normal)
         return "reflection"
+
+    def _level_factors(
+        self,
+        x_n: torch.Tensor,
+        mask_n: torch.Tensor,
+        K_n: torch.Tensor,
+        normal: torch.Tensor,
+        distance: torch.Tensor,
+        depth_n: torch.Tensor,
+    ) -> torch.Tensor:
+        """``level="photometric"``: per image the factor ``(B, 1, 1, 1)`` that gives the
+        network depth ``depth_n`` (B, 1, h, w) its photo's photometric level through the plane
+        ``normal`` (B, 3) at ``distance`` (B,), at network size, with the sweep the model was
+        trained with (:func:`~reflectdepth.reflection_level.photometric_level`)."""
+        from reflectdepth.reflection_level import (
+            LEVEL_DOWNSCALE,
+            LEVEL_HYPOTHESES,
+            LEVEL_RANGE,
+            level_factors,
+            level_grid,
+            photometric_level,
+        )
+
+        train = dict(self.config.get("train_config") or {})
+        cap = train.get("pe_cap")
+        low, high = train.get("level_range", LEVEL_RANGE)
+        R, t = geometry.mirror_pose(normal.float(), torch.ones_like(normal[:, 0]).float())
+        found = photometric_level(
+            x_n.float(), mask_n.float(), K_n.float(), R, t,
+            level_grid(low, high, int(train.get("level_hypotheses", LEVEL_HYPOTHESES))),
+            cap if isinstance(cap, (int, float)) else None,
+            int(train.get("level_downscale", LEVEL_DOWNSCALE)),
+            str(train.get("loss", "passim+l1")), float(train.get("alpha", 0.75)),
+            int(train.get("kernel", 5)), bool(train.get("gaussian", False)),
+            occlusion=bool(train.get("occlusion", True)),
+        )  # fmt: skip
+        supports = [
+            None if bool(f) else sup for f, sup in zip(found.fallback, found.support, strict=True)
+        ]
+        level = found.level * distance.float()
+        return level_factors(depth_n.float(), mask_n.float(), level, supports)[
+            :, None, None, None
+        ].to(depth_n)
 
     # ------------------------------------------------------------------ refinement
 

@@ -21,6 +21,7 @@ from typing import Any, Union, get_args, get_origin, get_type_hints
 import yaml
 
 from reflectdepth.errors import UserError
+from reflectdepth.reflection_level import LEVEL_DOWNSCALE, LEVEL_HYPOTHESES, LEVEL_RANGE
 
 LOSS_VARIANTS = ("passim+l1", "ssim+l1", "l1")
 POSE_HEADS = ("free", "mirror")
@@ -34,6 +35,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "pose_supervision": ("self", "gt"),
     "pose_optimizer": ("sgd", "adam"),
     "pose_source": ("network", "reflection"),
+    "depth_level": ("network", "photometric"),
     "up_mode": ("bilinear", "transpose"),
     "crop": (None, "center", "random"),
 }
@@ -164,6 +166,16 @@ class DepthConfig(CommonConfig):
     # distance; no labels, no gradient; the PoseNet's where too few matches agree). Models
     # trained so predict with the reflection plane by default.
     pose_source: str = "network"
+    # beyond the paper, with pose_source=reflection: "photometric" rescales each predicted depth
+    # map (training and inference) so that its mean log depth over the pixels supporting the
+    # photo's photometric level c equals ln c - the median best depth of the matched non-water
+    # pixels of a plane sweep over level_hypotheses log-spaced depths in level_range (camera
+    # heights) at 1/level_downscale resolution (reflectdepth.reflection_level; no labels,
+    # cached per image); "network": the network's own level (the paper)
+    depth_level: str = "network"
+    level_range: list[float] = dataclasses.field(default_factory=lambda: list(LEVEL_RANGE))
+    level_hypotheses: int = LEVEL_HYPOTHESES
+    level_downscale: int = LEVEL_DOWNSCALE
     # water mask used for training
     mask_source: str = "gt"  # "gt" or "predicted" (frozen segmentation net, seg_weights)
     seg_weights: str | None = None
@@ -196,6 +208,21 @@ class DepthConfig(CommonConfig):
             raise UserError(f"config pose_lr={self.pose_lr}: must be > 0")
         if self.pose_source == "reflection" and self.supervision != "self":
             raise UserError("config pose_source=reflection is for supervision=self")
+        if self.depth_level == "photometric" and self.pose_source != "reflection":
+            raise UserError(
+                "config depth_level=photometric needs pose_source=reflection (the level is "
+                "searched through a fixed pose, once per image)"
+            )
+        low, high = (list(self.level_range) + [0.0, 0.0])[:2]
+        if len(self.level_range) != 2 or not 0 < low < high < math.inf:
+            raise UserError(
+                f"config level_range={self.level_range}: expected [low, high] with 0 < low < high"
+            )
+        if self.level_hypotheses < 2 or self.level_downscale < 1:
+            raise UserError(
+                f"config level_hypotheses={self.level_hypotheses}, level_downscale="
+                f"{self.level_downscale}: need >= 2 and >= 1"
+            )
         if self.mask_source == "predicted" and not self.seg_weights:
             raise UserError("config mask_source=predicted needs seg_weights=PATH (seg.safetensors)")
 

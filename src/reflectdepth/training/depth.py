@@ -12,7 +12,10 @@ Per batch (``supervision="self"``):
    so SSIM/PASSIM windows that straddle the water line compare zeros with zeros. With
    ``pe_cap = τ`` the photometric term is instead the mean over all non-water pixels of
    ``min(pe, τ)`` (valid) or ``τ`` (no sample), see :func:`photometric_term`; ``pe_cap: auto``
-   takes τ per batch from the far-depth warp (:meth:`DepthSystem._auto_pe_cap`);
+   takes τ per batch from the far-depth warp (:meth:`DepthSystem._auto_pe_cap`). With
+   ``depth_level: photometric`` (and ``pose_source: reflection``) every depth in steps 4–5
+   is first rescaled per image to the photo's photometric level
+   (:mod:`reflectdepth.reflection_level`): the network learns the shape, the sweep the level;
 6. one backward pass, then Adam steps the depth net and SGD the pose net (manual
    optimisation, two optimisers).
 
@@ -44,9 +47,19 @@ import torch.nn.functional as F
 from reflectdepth import geometry
 from reflectdepth.errors import UserError
 from reflectdepth.geometry import complete_with_plane
-from reflectdepth.losses import edge_aware_smoothness, masked_mean, photometric_error
+from reflectdepth.losses import (
+    edge_aware_smoothness,
+    photometric_error,
+    photometric_term,
+)
 from reflectdepth.metrics import DepthMetricAccumulator
 from reflectdepth.networks import DepthNet, PoseNet, networks_from_bundle
+from reflectdepth.reflection_level import (
+    far_depth_cap,
+    level_factors,
+    level_grid,
+    photometric_level,
+)
 from reflectdepth.training.common import (
     check_finite,
     log_images,
@@ -58,9 +71,6 @@ from reflectdepth.training.config import DepthConfig, config_to_dict, load_confi
 REGIONS = ("entire", "non_reflective", "water")
 #: Plane distances below this (depth units) mean the virtual camera sits on the real one.
 MIN_PLANE_DISTANCE = 1e-3
-#: ``pe_cap: auto`` when no pixel of the batch has a far-depth reflection sample (the plateau
-#: level measured in docs/self_supervision_findings.md).
-AUTO_PE_CAP_FALLBACK = 0.33
 
 
 def silog_loss(
@@ -80,39 +90,6 @@ def silog_loss(
     per_image = (mean_sq - lam * mean.square()).clamp_min(1e-8).sqrt()
     has = n > 0
     return per_image[has].mean() if bool(has.any()) else (pred * 0.0).sum()
-
-
-def photometric_term(
-    pe: torch.Tensor,
-    valid: torch.Tensor,
-    keep: torch.Tensor,
-    pe_cap: float | torch.Tensor | None = None,
-) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """Reduce a photometric error map to the training term -> ``(loss, capped_frac)``.
-
-    Args:
-        pe: ``(B, 1, H, W)`` per-pixel photometric error.
-        valid: ``(B, 1, H, W)`` 1 where the reflection sample exists (``reflection_warp``).
-        keep: ``(B, 1, H, W)`` 1 on non-water pixels (the pixels the loss is about).
-        pe_cap: ``None``: the mean of ``pe`` over ``valid·keep`` (paper; ``capped_frac`` is
-            ``None``). A number τ (float or 0-d tensor, no gradient): the truncated loss
-            ``cost = min(pe, τ)`` on valid pixels and ``cost = τ`` on invalid ones, averaged
-            over **all** ``keep`` pixels — a fixed cost, not a smaller denominator, so moving a
-            pixel out of the valid set or onto a no-correspondence match cannot lower the loss.
-
-    Returns:
-        The scalar loss, and for a cap the fraction of ``keep`` pixels that cost τ (invalid or
-        ``pe ≥ τ``; detached).
-    """
-    if pe_cap is None:
-        return masked_mean(pe, valid * keep), None
-    cap = torch.as_tensor(pe_cap, dtype=pe.dtype, device=pe.device).detach()
-    ok = (valid * keep) > 0.5
-    cost = torch.where(ok, torch.minimum(pe, cap), cap.expand_as(pe))
-    loss = masked_mean(cost, keep)
-    capped = (~ok | (pe >= cap)) & (keep > 0.5)
-    frac = capped.sum().to(pe.dtype) / (keep > 0.5).sum().clamp_min(1).to(pe.dtype)
-    return loss, frac.detach()
 
 
 def _normal_error_deg(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
@@ -182,6 +159,8 @@ class DepthSystem(pl.LightningModule):
             self.seg_net = load_segmentation_net(str(config.seg_weights))
         # pose_source="reflection": plane normal (or None) per image content
         self._reflection_normals: dict[bytes, np.ndarray | None] = {}
+        # level_weight > 0: per image (photometric level, its support mask or None)
+        self._levels: dict[bytes, tuple[float, torch.Tensor | None]] = {}
         self.val_metrics = {
             r: DepthMetricAccumulator(median_scaling=True, max_depth=config.max_eval_depth)
             for r in REGIONS
@@ -257,8 +236,14 @@ class DepthSystem(pl.LightningModule):
         seen_real = real if seen is image else seen * (1.0 - mask)
         pose = self.pose_net(seen_real, geometry.flip_vertical(seen, K))
         self._check_pose(pose)
-        if self.cfg.pose_source == "reflection":
-            pose = self._reflection_pose(image, mask, K, pose)
+        keys = self._image_keys(image, mask, K) if self.cfg.pose_source == "reflection" else []
+        if keys:
+            pose = self._reflection_pose(image, mask, K, pose, keys)
+        depths = out.depth_scales
+        if self.cfg.depth_level == "photometric":
+            factor = self._level_factors(image, mask, K, pose, depths[0], keys)
+            depths = [d * factor[:, None, None, None].to(d) for d in depths]
+            result.update(depth=depths[0].float(), level_factor=factor.detach())
         result.update(pose=pose, real=real)
         pose_terms: dict[str, torch.Tensor] = {}
         if self.cfg.pose_supervision == "gt":
@@ -273,10 +258,10 @@ class DepthSystem(pl.LightningModule):
             cfg = self.cfg
             cap = cfg.pe_cap
             if cap == "auto":
-                cap = self._auto_pe_cap(image32, real32, keep, K.float(), pose, mask.float())
+                cap = self._auto_pe_cap(image32, K.float(), pose, mask.float())
                 result.update(pe_cap=cap)
             photos = []
-            for s, depth in enumerate(out.depth_scales):
+            for s, depth in enumerate(depths):
                 warped, valid = geometry.reflection_warp(
                     image32,
                     depth.float(),
@@ -309,29 +294,43 @@ class DepthSystem(pl.LightningModule):
         result.update(loss=loss, photometric=photometric, smoothness=smooth, photos=photos)
         return {**result, **pose_terms}
 
+    @staticmethod
+    def _image_keys(image: torch.Tensor, mask: torch.Tensor, K: torch.Tensor) -> list[bytes]:
+        """Content keys of a batch (the clean image as uint8, the mask, K): the caches of the
+        reflection plane and the level are per photo, which recurs every epoch."""
+        rgbs = (image.detach().permute(0, 2, 3, 1).float().cpu().numpy() * 255.0).round()
+        masks = mask.detach()[:, 0].cpu().numpy() > 0.5
+        Ks = K.detach().double().cpu().numpy()
+        return [
+            hashlib.sha1(rgbs[i].astype(np.uint8).tobytes() + masks[i].tobytes() + Ks[i].tobytes())
+            .digest()
+            for i in range(len(rgbs))
+        ]  # fmt: skip
+
     def _reflection_pose(
         self,
         image: torch.Tensor,
         mask: torch.Tensor,
         K: torch.Tensor,
         pose: Mapping[str, torch.Tensor],
+        keys: list[bytes],
     ) -> dict[str, torch.Tensor]:
         """``pose_source="reflection"``: the mirror pose of each image's plane as its
         reflection gives it (:func:`~reflectdepth.reflection_plane.estimate_plane_normal` on
         the clean ``image`` (B, 3, H, W) with ``mask`` (B, 1, H, W) and ``K`` (B, 3, 3)), at
         unit distance, without gradient; the pose net's normal where too few matches agree.
-        Estimates are cached by image content (the same photo recurs every epoch)."""
+        Estimates are cached by ``keys`` (:meth:`_image_keys`)."""
         from reflectdepth.reflection_plane import estimate_plane_normal
 
         normal = pose["normal"].detach().float().clone()
-        rgbs = (image.detach().permute(0, 2, 3, 1).float().cpu().numpy() * 255.0).round()
-        masks = mask.detach()[:, 0].cpu().numpy() > 0.5
-        Ks = K.detach().double().cpu().numpy()
-        for i in range(len(normal)):
-            rgb = rgbs[i].astype(np.uint8)
-            key = hashlib.sha1(rgb.tobytes() + masks[i].tobytes() + Ks[i].tobytes()).digest()
+        for i, key in enumerate(keys):
             if key not in self._reflection_normals:
-                found = estimate_plane_normal(rgb, masks[i], Ks[i]).normal
+                rgb = (image[i].detach().permute(1, 2, 0).float().cpu().numpy() * 255.0).round()
+                found = estimate_plane_normal(
+                    rgb.astype(np.uint8),
+                    mask[i, 0].cpu().numpy() > 0.5,
+                    K[i].double().cpu().numpy(),
+                ).normal
                 self._reflection_normals[key] = found
             found = self._reflection_normals[key]
             if found is not None:
@@ -339,6 +338,37 @@ class DepthSystem(pl.LightningModule):
         distance = torch.ones_like(normal[:, 0])
         R, t = geometry.mirror_pose(normal, distance)
         return {**pose, "normal": normal, "distance": distance, "R": R, "t": t}
+
+    def _level_factors(
+        self,
+        image: torch.Tensor,
+        mask: torch.Tensor,
+        K: torch.Tensor,
+        pose: Mapping[str, torch.Tensor],
+        depth: torch.Tensor,
+        keys: list[bytes],
+    ) -> torch.Tensor:
+        """``depth_level="photometric"``: per image the factor ``(B,)`` that brings the mean
+        log of ``depth`` (B, 1, H, W) over the pixels supporting the photo's photometric
+        level ``c`` (:func:`~reflectdepth.reflection_level.photometric_level` through the
+        fixed reflection pose; all non-water pixels where none does) to ``ln c``. The factor
+        carries the gradient of that mean, so the scaled depth — and every loss on it — does
+        not depend on the network's own level. ``c`` and its support are cached by ``keys``."""
+        cfg = self.cfg
+        todo = [i for i, key in enumerate(keys) if key not in self._levels]
+        if todo:
+            cap = cfg.pe_cap if isinstance(cfg.pe_cap, (int, float)) else None
+            found = photometric_level(
+                image[todo], mask[todo], K[todo], pose["R"][todo], pose["t"][todo],
+                level_grid(*cfg.level_range, cfg.level_hypotheses), cap, cfg.level_downscale,
+                cfg.loss, cfg.alpha, cfg.kernel, cfg.gaussian, occlusion=cfg.occlusion,
+            )  # fmt: skip
+            for j, i in enumerate(todo):
+                support = None if bool(found.fallback[j]) else found.support[j].cpu()
+                self._levels[keys[i]] = (float(found.level[j]), support)
+        target = depth.new_tensor([self._levels[key][0] for key in keys]).float()
+        supports = [self._levels[key][1] for key in keys]
+        return level_factors(depth.float(), mask.float(), target, supports, cfg.min_depth)
 
     def _pose_terms(
         self, batch: Mapping[str, Any], pose: Mapping[str, torch.Tensor]
@@ -360,30 +390,17 @@ class DepthSystem(pl.LightningModule):
     def _auto_pe_cap(
         self,
         image: torch.Tensor,
-        real: torch.Tensor,
-        keep: torch.Tensor,
         K: torch.Tensor,
         pose: Mapping[str, torch.Tensor],
         mask: torch.Tensor,
     ) -> torch.Tensor:
-        """``pe_cap: auto``: the batch's "no correspondence" error level, detached -> scalar.
-
-        The median photometric error of the warp with a constant depth ``max_depth`` (every
-        pixel sampled as if at infinity: the mirrored direction, no parallax) over its valid
-        non-water pixels; :data:`AUTO_PE_CAP_FALLBACK` when none is valid.
-        """
+        """``pe_cap: auto``: the batch's "no correspondence" error level, detached -> scalar
+        (:func:`~reflectdepth.reflection_level.far_depth_cap` at ``max_depth``)."""
         cfg = self.cfg
-        with torch.no_grad():
-            far = torch.full_like(image[:, :1], cfg.max_depth)
-            R, t = pose["R"].detach(), pose["t"].detach()
-            warped, valid = geometry.reflection_warp(image, far, K, R, t, mask)
-            pe = photometric_error(
-                real, warped * keep, cfg.loss, cfg.alpha, cfg.kernel, cfg.gaussian
-            )
-            sel = (valid * keep) > 0.5
-            if not bool(sel.any()):
-                return image.new_tensor(AUTO_PE_CAP_FALLBACK)
-            return pe[sel].median()
+        return far_depth_cap(
+            image, mask, K, pose["R"], pose["t"], cfg.max_depth,
+            cfg.loss, cfg.alpha, cfg.kernel, cfg.gaussian,
+        )  # fmt: skip
 
     def _gt_terms(self, batch: Mapping[str, Any], depths: list[torch.Tensor]) -> dict[str, Any]:
         gt = batch["depth"].float()
@@ -433,6 +450,8 @@ class DepthSystem(pl.LightningModule):
             values["silog"] = out["silog"]
         if "pose_loss" in out:
             values["pose_loss"] = out["pose_loss"]
+        if "level_factor" in out:
+            values["level_log_factor"] = out["level_factor"].log().abs().mean()
         if "pose" in out:
             normal = out["pose"]["normal"]
             values.update(
