@@ -37,6 +37,8 @@ OPTIONS = {
     "bf16": {"precision": "bf16"},
     "bf16 + channels_last": {"precision": "bf16", "channels_last": True},
     "onnxruntime": {"runtime": "onnx"},
+    "--plane reflection": {"plane": "reflection"},
+    "--plane reflection --level photometric": {"plane": "reflection", "level": "photometric"},
 }
 
 

@@ -193,8 +193,9 @@ def test_predictor_with_the_photometric_level_rescales_the_network_depth():
     photometric = Predictor(nets, (128, 64), config=train, level="photometric")
     own = Predictor(nets, (128, 64), config=train)
     assert photometric.describe()["level"] == "photometric" and own.level == "network"
-    dry_level = np.median(photometric.predict(_uint8(s), **kwargs).depth[~water])
-    dry_own = np.median(own.predict(_uint8(s), **kwargs).depth[~water])
+    pred, pred_own = photometric.predict(_uint8(s), **kwargs), own.predict(_uint8(s), **kwargs)
+    assert pred.to_json()["depth_level"] == "photometric" and pred_own.level_source == "network"
+    dry_level, dry_own = np.median(pred.depth[~water]), np.median(pred_own.depth[~water])
     assert abs(math.log(dry_level / 30.0)) < math.log(STEP) + 0.1, dry_level
     assert abs(math.log(dry_own / 10.0)) < 0.2, dry_own
     with pytest.raises(UserError, match="level must be one of"):

@@ -198,7 +198,15 @@ def test_config_file_errors(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "name", ["paper.yaml", "cpu.yaml", "cpu_gt.yaml", "seg_paper.yaml", "seg_cpu.yaml"]
+    "name",
+    [
+        "paper.yaml",
+        "cpu.yaml",
+        "cpu_gt.yaml",
+        "cpu_reflection.yaml",
+        "seg_paper.yaml",
+        "seg_cpu.yaml",
+    ],
 )
 def test_shipped_configs_load(name):
     kind = "segmentation" if name.startswith("seg_") else "depth"

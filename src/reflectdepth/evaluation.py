@@ -279,7 +279,7 @@ class ConstantDepthPredictor:
         normal = np.array([0.0, 1.0, 0.0])
         depth = np.full((h, w), self.value * scale, np.float32)
         network_depth = depth.copy()
-        source = "network"
+        source, level_source = "network", "network"
         if self.plane is not None and mask is not None:
             if plane_normal is not None:
                 normal = np.asarray(plane_normal, np.float64)
@@ -293,7 +293,7 @@ class ConstantDepthPredictor:
             if self.photometric_level:
                 level = self._level(np.asarray(image), water, K, normal)
                 depth = np.full((h, w), level * scale, np.float32)
-                network_depth = depth.copy()
+                network_depth, level_source = depth.copy(), "photometric"
             plane = geometry.plane_depth(
                 torch.from_numpy(normal)[None], torch.tensor([scale], dtype=torch.float64),
                 torch.from_numpy(K)[None], h, w,
@@ -314,6 +314,7 @@ class ConstantDepthPredictor:
             mask_source="predicted" if mask is None else "user",
             network_size=(w, h),
             plane_source=source,
+            level_source=level_source,
         )
 
 

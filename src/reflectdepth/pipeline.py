@@ -256,6 +256,9 @@ class Prediction:
         info: extras (refinement losses...).
         plane_source: where ``normal`` came from: ``"network"`` (the pose net),
             ``"reflection"`` (:mod:`reflectdepth.reflection_plane`) or ``"given"``.
+        level_source: the dry depth's overall level: ``"network"`` (its own) or
+            ``"photometric"`` (rescaled to the photo's level,
+            :mod:`reflectdepth.reflection_level`).
     """
 
     depth: np.ndarray
@@ -274,6 +277,7 @@ class Prediction:
     refine_steps: int = 0
     info: dict[str, Any] = dataclasses.field(default_factory=dict)
     plane_source: str = "network"
+    level_source: str = "network"
 
     @property
     def size(self) -> tuple[int, int]:
@@ -301,6 +305,7 @@ class Prediction:
             "mask_source": self.mask_source,
             "water_fraction": float(self.mask.mean()),
             "depth_range": [float(valid.min()), float(valid.max())] if valid.size else None,
+            "depth_level": self.level_source,
             "refine_steps": self.refine_steps,
             **({"refine": self.info} if self.info else {}),
         }
@@ -804,6 +809,7 @@ class Predictor:
                     mask_source="predicted" if user_mask is None else "user",
                     network_size=(int(x_n.shape[-1]), int(x_n.shape[-2])),
                     plane_source=sources[i],
+                    level_source=self.level,
                 )
             )
         return out

@@ -4,8 +4,8 @@ Gradient descent on the reflection loss cannot move a depth map whose reflection
 the water: those pixels have no sample, cost the cap τ (or drop out of the mean) and carry no
 gradient, so a network that starts at the wrong overall depth stays there
 (docs/self_supervision_findings.md §11: after 4000 steps with the reflection plane only 15 %
-of the dry pixels had a sample, against 52 % for the true depth, and the learned level was
-off by up to 4× on near scenes). A global search has no such plateau. :func:`photometric_level`
+of the dry pixels had a sample, against 52 % for the true depth, and near scenes were
+predicted 3–4.5× too far). A global search has no such plateau. :func:`photometric_level`
 warps the photo with each depth of a log grid as a constant, takes every non-water pixel's
 best depth under the training's truncated cost, and returns the median (in log depth) of the
 pixels that found a real match short of the far end: one robust number per image, the typical

@@ -159,7 +159,7 @@ class DepthSystem(pl.LightningModule):
             self.seg_net = load_segmentation_net(str(config.seg_weights))
         # pose_source="reflection": plane normal (or None) per image content
         self._reflection_normals: dict[bytes, np.ndarray | None] = {}
-        # level_weight > 0: per image (photometric level, its support mask or None)
+        # depth_level="photometric": per image (its level, the support mask or None)
         self._levels: dict[bytes, tuple[float, torch.Tensor | None]] = {}
         self.val_metrics = {
             r: DepthMetricAccumulator(median_scaling=True, max_depth=config.max_eval_depth)
