@@ -6,6 +6,8 @@
 # (about 4.3 epochs of 1840 scenes): ~20 min on two cores, the first epoch slower (each
 # photo's plane and level are computed once and cached).
 #   reflectdepth train-depth --data data/synth --out runs/reflection --config configs/cpu_reflection.yaml
+# Measured (session 7, 460 test scenes, final state): entire AbsRel 0.204 / 0.210 (seeds 0 / 1),
+# from configs/cpu.yaml + overrides whose resolved training keys equal this file's.
 size: [256, 128]
 width: 16
 batch_size: 4

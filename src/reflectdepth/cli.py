@@ -97,7 +97,7 @@ def _add_model_args(p: argparse.ArgumentParser, precision: str = "fp32") -> None
     p.add_argument(
         "--level", choices=["network", "photometric"], default=None,
         help="the dry depth's overall level: the network's own, or each photo's photometric "
-        "level (a plane sweep of its reflection through the water plane; ~0.1 s); default: "
+        "level (a plane sweep of its reflection through the water plane; ~55 ms); default: "
         "what the model was trained with",
     )  # fmt: skip
 
