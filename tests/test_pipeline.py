@@ -329,3 +329,8 @@ def test_a_model_trained_on_the_reflection_plane_predicts_with_it(tmp_path):
     path = export_networks(tmp_path / "refl", nets, config)
     assert Predictor.from_weights(path).describe()["plane"] == "reflection"
     assert Predictor.from_weights(path, plane="network").plane == "network"
+    assert Predictor.from_weights(path).level == "network"
+    train = {"pose_source": "reflection", "depth_level": "photometric"}
+    path = export_networks(tmp_path / "level", nets, {**config, "train_config": train})
+    assert Predictor.from_weights(path).describe()["level"] == "photometric"
+    assert Predictor.from_weights(path, level="network").level == "network"
