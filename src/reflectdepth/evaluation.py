@@ -246,18 +246,13 @@ class ConstantDepthPredictor:
         self, image: np.ndarray, water: np.ndarray, K: np.ndarray, normal: np.ndarray
     ) -> float:
         """The photo's photometric level in camera heights (plane at unit distance)."""
-        from reflectdepth.reflection_level import (
-            LEVEL_HYPOTHESES,
-            LEVEL_RANGE,
-            level_grid,
-            photometric_level,
-        )
+        from reflectdepth.reflection_level import photometric_level, sweep_options
 
         rgb = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)[None].float() / 255.0
         R, t = geometry.mirror_pose(torch.from_numpy(normal).float()[None], torch.ones(1))
         found = photometric_level(
             rgb, torch.from_numpy(water)[None, None].float(), torch.from_numpy(K).float()[None],
-            R, t, level_grid(*LEVEL_RANGE, LEVEL_HYPOTHESES),
+            R, t, **sweep_options(),
         )  # fmt: skip
         return float(found.level[0])
 

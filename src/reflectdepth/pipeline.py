@@ -841,35 +841,16 @@ class Predictor:
         network depth ``depth_n`` (B, 1, h, w) its photo's photometric level through the plane
         ``normal`` (B, 3) at ``distance`` (B,), at network size, with the sweep the model was
         trained with (:func:`~reflectdepth.reflection_level.photometric_level`)."""
-        from reflectdepth.reflection_level import (
-            LEVEL_DOWNSCALE,
-            LEVEL_HYPOTHESES,
-            LEVEL_RANGE,
-            level_factors,
-            level_grid,
-            photometric_level,
-        )
+        from reflectdepth.reflection_level import level_factors, photometric_level, sweep_options
 
-        train = dict(self.config.get("train_config") or {})
-        cap = train.get("pe_cap")
-        low, high = train.get("level_range", LEVEL_RANGE)
         R, t = geometry.mirror_pose(normal.float(), torch.ones_like(normal[:, 0]).float())
+        train = self.config.get("train_config") or {}
         found = photometric_level(
-            x_n.float(), mask_n.float(), K_n.float(), R, t,
-            level_grid(low, high, int(train.get("level_hypotheses", LEVEL_HYPOTHESES))),
-            cap if isinstance(cap, (int, float)) else None,
-            int(train.get("level_downscale", LEVEL_DOWNSCALE)),
-            str(train.get("loss", "passim+l1")), float(train.get("alpha", 0.75)),
-            int(train.get("kernel", 5)), bool(train.get("gaussian", False)),
-            occlusion=bool(train.get("occlusion", True)),
-        )  # fmt: skip
-        supports = [
-            None if bool(f) else sup for f, sup in zip(found.fallback, found.support, strict=True)
-        ]
+            x_n.float(), mask_n.float(), K_n.float(), R, t, **sweep_options(train)
+        )
         level = found.level * distance.float()
-        return level_factors(depth_n.float(), mask_n.float(), level, supports)[
-            :, None, None, None
-        ].to(depth_n)
+        factors = level_factors(depth_n.float(), mask_n.float(), level, found.supports())
+        return factors[:, None, None, None].to(depth_n)
 
     # ------------------------------------------------------------------ refinement
 

@@ -22,7 +22,8 @@ shared by the training and the sweep.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from collections.abc import Mapping
+from typing import Any, NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -92,6 +93,32 @@ class Level(NamedTuple):
     level: torch.Tensor  # (B,) depth units
     support: torch.Tensor  # (B, 1, h, w) bool, at the sweep's resolution: the pixels it used
     fallback: torch.Tensor  # (B,) bool: no supported pixel, the lowest mean cost was taken
+
+    def supports(self) -> list[torch.Tensor | None]:
+        """Per image its support map ``(1, h, w)``, ``None`` where the level fell back — the
+        ``supports`` argument of :func:`level_factors`."""
+        return [None if bool(f) else s for f, s in zip(self.fallback, self.support, strict=True)]
+
+
+def sweep_options(config: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Keyword arguments of :func:`photometric_level` (its ``levels`` grid included) from a
+    depth training configuration (``DepthConfig`` keys, e.g. an export's ``train_config``):
+    ``level_range``, ``level_hypotheses``, ``level_downscale``, ``pe_cap`` (a number is the
+    cap, anything else the far-depth cap), ``loss``, ``alpha``, ``kernel``, ``gaussian``,
+    ``occlusion``. Absent keys keep the defaults of this module and of
+    :func:`photometric_level`."""
+    config = dict(config or {})
+    low, high = config.get("level_range", LEVEL_RANGE)
+    cap = config.get("pe_cap")
+    options: dict[str, Any] = {
+        "levels": level_grid(low, high, int(config.get("level_hypotheses", LEVEL_HYPOTHESES))),
+        "pe_cap": cap if isinstance(cap, (int, float)) else None,
+        "downscale": int(config.get("level_downscale", LEVEL_DOWNSCALE)),
+    }
+    for key in ("loss", "alpha", "kernel", "gaussian", "occlusion"):
+        if key in config:
+            options[key] = config[key]
+    return options
 
 
 def photometric_level(

@@ -57,8 +57,8 @@ from reflectdepth.networks import DepthNet, PoseNet, networks_from_bundle
 from reflectdepth.reflection_level import (
     far_depth_cap,
     level_factors,
-    level_grid,
     photometric_level,
+    sweep_options,
 )
 from reflectdepth.training.common import (
     check_finite,
@@ -357,15 +357,12 @@ class DepthSystem(pl.LightningModule):
         cfg = self.cfg
         todo = [i for i, key in enumerate(keys) if key not in self._levels]
         if todo:
-            cap = cfg.pe_cap if isinstance(cfg.pe_cap, (int, float)) else None
             found = photometric_level(
                 image[todo], mask[todo], K[todo], pose["R"][todo], pose["t"][todo],
-                level_grid(*cfg.level_range, cfg.level_hypotheses), cap, cfg.level_downscale,
-                cfg.loss, cfg.alpha, cfg.kernel, cfg.gaussian, occlusion=cfg.occlusion,
+                **sweep_options(config_to_dict(cfg)),
             )  # fmt: skip
-            for j, i in enumerate(todo):
-                support = None if bool(found.fallback[j]) else found.support[j].cpu()
-                self._levels[keys[i]] = (float(found.level[j]), support)
+            for i, level, support in zip(todo, found.level, found.supports(), strict=True):
+                self._levels[keys[i]] = (float(level), None if support is None else support.cpu())
         target = depth.new_tensor([self._levels[key][0] for key in keys]).float()
         supports = [self._levels[key][1] for key in keys]
         return level_factors(depth.float(), mask.float(), target, supports, cfg.min_depth)
