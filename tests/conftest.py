@@ -7,6 +7,16 @@ from reflectdepth.networks import DepthNet, PoseNet, SegmentationNet
 from reflectdepth.training.export import export_networks
 
 
+@pytest.fixture
+def one_thread():
+    """One torch thread for the test (restored after): small tensors, no oversubscription.
+    Modules opt in with ``pytestmark = pytest.mark.usefixtures("one_thread")``."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture(autouse=True)
 def _seed_everything():
     torch.manual_seed(0)

@@ -51,3 +51,23 @@ def texture_lookup(tex: np.ndarray, a: np.ndarray, b: np.ndarray, spacing: float
         for dj, wj in ((0, 1 - wb), (1, wb)):
             out += tex[:, (j0 + dj) % n, (i0 + di) % n] * (wi * wj)
     return out
+
+
+def level_camera_sample(
+    image: np.ndarray, depth: np.ndarray, water: np.ndarray, K: np.ndarray, name: str
+) -> dict:
+    """A dataset-style sample (tensors) of a level camera one unit above the water plane:
+    ``image`` (3, H, W) in [0, 1], ``depth`` and ``water`` (H, W), ``K`` (3, 3)."""
+    import torch
+
+    return {
+        "image": torch.from_numpy(np.ascontiguousarray(image)).float(),
+        "depth": torch.from_numpy(depth)[None].float(),
+        "mask": torch.from_numpy(water.astype(np.float32))[None],
+        "K": torch.from_numpy(K).float(),
+        "plane_normal": torch.tensor([0.0, 1.0, 0.0]),
+        "plane_distance": torch.tensor(1.0),
+        "has_plane": torch.tensor(True),
+        "camera_height": torch.tensor(1.0),
+        "name": name,
+    }

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from helpers import texture_lookup
+from helpers import level_camera_sample, texture_lookup
 from torch.utils.data import default_collate
 
 from reflectdepth import geometry, io
@@ -28,12 +28,7 @@ LEVELS = level_grid(0.7, 100.0, 24)
 STEP = float(LEVELS[1] / LEVELS[0])  # ratio between neighbouring levels
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def wall_scene(z: float, width: int = 128, height: int = 64, seed: int = 0) -> dict:
@@ -56,17 +51,7 @@ def wall_scene(z: float, width: int = 128, height: int = 64, seed: int = 0) -> d
     image = np.where(water[None], 0.7 * image, image)
     K = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1]])
     depth = np.where(water, 1.0 / np.maximum(ry, 1e-9), z)
-    return {
-        "image": torch.from_numpy(image).float(),
-        "depth": torch.from_numpy(depth)[None].float(),
-        "mask": torch.from_numpy(water.astype(np.float32))[None],
-        "K": torch.from_numpy(K).float(),
-        "plane_normal": torch.tensor([0.0, 1.0, 0.0]),
-        "plane_distance": torch.tensor(1.0),
-        "has_plane": torch.tensor(True),
-        "camera_height": torch.tensor(1.0),
-        "name": f"wall_{z}",
-    }
+    return level_camera_sample(image, depth, water, K, f"wall_{z}")
 
 
 def level_pose(n: int = 1) -> tuple[torch.Tensor, torch.Tensor]:

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
-from helpers import texture_lookup
+from helpers import level_camera_sample, texture_lookup
 from torch.utils.data import DataLoader, Dataset, default_collate
 
 from reflectdepth import geometry, io
@@ -44,12 +44,7 @@ CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 SMALL = {"width": 8, "batch_size": 2, "progress_bar": False, "num_sanity_val_steps": 0}
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 # ----------------------------------------------------------------------------- scenes
@@ -91,17 +86,8 @@ def analytic_scene(width: int = 64, height: int = 32, seed: int = 0, darken: flo
     virtual, _ = render(2.0)
     image = np.where(water[None], darken * virtual[:, ::-1], real)
     K = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1]])
-    return {
-        "image": torch.from_numpy(image.copy()).float(),
-        "depth": torch.from_numpy(np.where(water, z_water, depth))[None].float(),
-        "mask": torch.from_numpy(water.astype(np.float32))[None],
-        "K": torch.from_numpy(K).float(),
-        "plane_normal": torch.tensor([0.0, 1.0, 0.0]),
-        "plane_distance": torch.tensor(1.0),
-        "has_plane": torch.tensor(True),
-        "camera_height": torch.tensor(1.0),
-        "name": f"analytic_{seed}",
-    }
+    depth = np.where(water, z_water, depth)
+    return level_camera_sample(image, depth, water, K, f"analytic_{seed}")
 
 
 class _Repeat(Dataset):
