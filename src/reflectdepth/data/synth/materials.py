@@ -81,10 +81,12 @@ def _detail(fp: np.ndarray, size: float) -> np.ndarray:
     return np.clip((size / np.maximum(fp, 1e-6) - 1.5) * 0.4, 0, 1)
 
 
-def _solid_noise(X: np.ndarray, scale: float, fp: np.ndarray, octaves: int, seed: float):
-    """3-D noise of points ``X`` (metres) with features ``scale`` metres apart: (n, 4)."""
+def _solid_noise(
+    X: np.ndarray, scale: float, fp: np.ndarray, octaves: int, seed: float, fields: int = 4
+):
+    """3-D noise of points ``X`` (metres) with features ``scale`` metres apart: (n, fields)."""
     s = np.float32(1.0 / scale)
-    return noise.solid(X * s + np.float32(seed), octaves, footprint=fp * s)
+    return noise.solid(X * s + np.float32(seed), octaves, footprint=fp * s, fields=fields)
 
 
 class Material:
@@ -118,12 +120,12 @@ class TerrainMaterial(Material):
         X, N, fp = h.X, h.N, h.fp
         e = self.cam_height - X[1]
         slope = 1 + N[1]  # 1 - n_up
-        big = noise.fbm(X[0] / 35 + self.seed, X[2] / 35, 3, footprint=fp / 35)
+        big = noise.fbm(X[0] / 35 + self.seed, X[2] / 35, 3, footprint=fp / 35, fields=3)
         mid = noise.fbm(X[0] / 4 - self.seed, X[2] / 4, 3, footprint=fp / 4, offset=0.3)
         fine = noise.fbm(X[0] / 1.2 - self.seed, X[2] / 1.2, 4, footprint=fp / 1.2, offset=1.7)
         # grass: two tones in patches, variation at 4 m, 1 m and below
         col = _mix(_c(self.grass), _c(self.grass2), _smooth(-0.8, 1.0, big[:, 1] + 0.4 * mid[:, 0]))
-        blades = noise.fbm(X[0] / 0.25 + self.seed, X[2] / 0.25, 3, footprint=fp / 0.25)
+        blades = noise.fbm(X[0] / 0.25 + self.seed, X[2] / 0.25, 3, footprint=fp / 0.25, fields=1)
         col = _tint(col, 0.15 * mid[:, 1] + 0.18 * fine[:, 0] + 0.22 * blades[:, 0], 1.0)
         # woodland: the canopy layer of the heightfield (dark, clumpy crowns, leafy bumps)
         x0, z0, res = self.grid
@@ -134,7 +136,7 @@ class TerrainMaterial(Material):
         fi = np.nonzero(fw > 0.01)[0]
         if fi.size:
             # 3-D noise: the canopy's edges are steep, planar noise would streak there
-            crowns = _solid_noise(X[:, fi], 1.6, fp[fi], 3, self.seed + 2.1)
+            crowns = _solid_noise(X[:, fi], 1.6, fp[fi], 3, self.seed + 2.1, fields=3)
             fcol = _mix(_c(self.forest), _c(self.forest2), _smooth(-1.0, 1.0, big[fi, 2]))
             fcol = _tint(fcol, 0.8 * crowns[:, 0] + 0.3 * fine[fi, 1], 0.45)
             col[:, fi] = _mix(col[:, fi], fcol, fw[fi])
@@ -144,7 +146,7 @@ class TerrainMaterial(Material):
         rw = _smooth(self.rock_slope, self.rock_slope + 0.12, slope + 0.08 * mid[:, 3]) * (1 - fw)
         ri = np.nonzero(rw > 0.01)[0]
         if ri.size:  # 3-D texture: planar (x, z) noise would streak down steep faces
-            rn = _solid_noise(X[:, ri], 1.5, fp[ri], 3, self.seed + 7.7)
+            rn = _solid_noise(X[:, ri], 1.5, fp[ri], 3, self.seed + 7.7, fields=2)
             rcol = _tint(_c(self.rock), 0.35 * rn[:, 0] + 0.2 * rn[:, 1], 1.0)
             col[:, ri] = _mix(col[:, ri], rcol, rw[ri])
         # sand / mud strip at the shoreline, wet darkening just above the water
@@ -255,7 +257,7 @@ class WoodMaterial(Material):
         a, b = h.uvw[self.along], h.uvw[1 - self.along]
         if self.along == 0 and h.uvw.shape[0] > 2:
             b = np.where(np.abs(h.N[1]) > 0.7, h.X[2], b)
-        f = noise.fbm(a / 0.8 + self.seed, b / 0.03, 3, footprint=h.fp / 0.03)
+        f = noise.fbm(a / 0.8 + self.seed, b / 0.03, 3, footprint=h.fp / 0.03, fields=2)
         col = _tint(_c(self.colour), 0.35 * f[:, 0] + 0.15 * f[:, 1], 1.0)
         occ = np.ones_like(a)
         if self.plank > 0:
@@ -286,7 +288,7 @@ class FacadeMaterial(Material):
     def shade(self, h):
         s, e, width = h.uvw
         fp = h.fp
-        n3 = noise.fbm(s / 3 + self.seed, e / 3, 3, footprint=fp / 3)
+        n3 = noise.fbm(s / 3 + self.seed, e / 3, 3, footprint=fp / 3, fields=2)
         col = _c(self.wall) * np.ones_like(s)[None, :]
         if self.brick:
             bh, bw = 0.075, 0.23
@@ -301,8 +303,10 @@ class FacadeMaterial(Material):
             )
             col = _mix(_c(self.mortar), col, brick)
         # weathering: patches, stains and vertical rain streaks
-        stain = noise.fbm(s / 0.7 - self.seed, e / 0.7, 3, footprint=fp / 0.7, offset=0.4)
-        streak = noise.fbm(s / 0.35 + self.seed, e / 4.0, 3, footprint=fp / 0.35, offset=1.3)
+        stain = noise.fbm(s / 0.7 - self.seed, e / 0.7, 3, footprint=fp / 0.7, offset=0.4, fields=1)
+        streak = noise.fbm(
+            s / 0.35 + self.seed, e / 4.0, 3, footprint=fp / 0.35, offset=1.3, fields=1
+        )
         col = _tint(col, 0.15 * n3[:, 0] + 0.1 * stain[:, 0] + 0.08 * streak[:, 0], 1.0)
         grime = (
             1
@@ -352,7 +356,7 @@ class RoofMaterial(Material):
         tint = noise.hash01(
             row, np.floor((s + 0.15 * np.mod(row, 2)) / 0.3), np.full_like(row, int(self.seed * 77))
         )
-        n3 = noise.fbm(s / 2 + self.seed, e / 2, 3, footprint=h.fp / 2)
+        n3 = noise.fbm(s / 2 + self.seed, e / 2, 3, footprint=h.fp / 2, fields=1)
         col = _c(self.colour) * (1 + (0.45 * tint - 0.22) * _detail(h.fp, 0.18))[None, :]
         col = _tint(col, 0.25 * n3[:, 0], 1.0)
         course = _periodic_cover(e, 0.18, 0.18, 1.0, h.fp)
@@ -375,7 +379,7 @@ class StoneMaterial(Material):
         row = np.floor(e / bh)
         off = np.where(np.mod(row, 2) == 0, 0.0, 0.5 * bw)
         tint = noise.hash01(row, np.floor((s + off) / bw), np.full_like(row, int(self.seed * 13)))
-        n3 = noise.fbm(s / 0.7 + self.seed, e / 0.7, 4, footprint=h.fp / 0.7)
+        n3 = noise.fbm(s / 0.7 + self.seed, e / 0.7, 4, footprint=h.fp / 0.7, fields=2)
         col = _c(self.colour) * (1 + (0.35 * tint - 0.17) * _detail(h.fp, bh))[None, :]
         col = _tint(col, 0.25 * n3[:, 0], 1.0)
         block = _periodic_cover(s + off, bw, 0.03, 0.97, h.fp) * _periodic_cover(

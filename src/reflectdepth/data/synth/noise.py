@@ -20,6 +20,8 @@ import functools
 import cv2
 import numpy as np
 
+from reflectdepth.data.synth import kernels
+
 TILE = 256
 """Tile side in texels (a power of two keeps the FFT fast)."""
 
@@ -120,13 +122,14 @@ def _fade(k: int, footprint) -> np.ndarray | float:
     return np.clip((wavelength / np.asarray(footprint, np.float32) - 1.5) * 0.4, 0.0, 1.0)
 
 
-def fbm(
+def fbm_reference(
     x: np.ndarray,
     y: np.ndarray,
     octaves: int = 4,
     gain: float = 0.5,
     footprint: np.ndarray | float | None = None,
     offset: float = 0.0,
+    fields: int = 4,
 ) -> np.ndarray:
     """Fractal sum of ``octaves`` noise octaves at ``(x, y)`` noise units, four independent
     fields at once: ``(N, 4)``, roughly zero-mean with standard deviation ~1.
@@ -138,6 +141,7 @@ def fbm(
         footprint: pixel size in noise units at each point (``(N,)`` or scalar); octaves
             finer than it fade out. ``None`` keeps every octave.
         offset: decorrelates fields sampled at the same coordinates (e.g. per material).
+        fields: how many of the four fields to return (the first ones).
     """
     x = np.asarray(x, np.float32).ravel()
     y = np.asarray(y, np.float32).ravel()
@@ -157,10 +161,96 @@ def fbm(
         xk, yk = _octave_coords(x, y, k, offset)
         total += wk * noise4(xk, yk)
         amp *= gain
+    return total[:, :fields] / np.float32(norm)
+
+
+@functools.lru_cache(maxsize=4096)
+def _octave_constants(
+    octaves: int, gain: float, offset: float, footprint: float | None, per_point: bool
+):
+    """The per-octave constants of :func:`fbm_reference` for ``kernels.fbm_sum``, each float32
+    (K,): rotation cosine and sine, frequency, shift, amplitude, wavelength and the weight
+    (for a scalar or no ``footprint``; with ``per_point`` the kernel weighs each point)."""
+    consts: list[list[np.float32]] = [[] for _ in range(7)]
+    amp = 1.0
+    for k in range(octaves):
+        weight = np.float32(amp)
+        if not per_point:
+            w = _fade(k, footprint)
+            if float(w) <= 0.0:
+                break
+            weight = np.float32(amp * float(w))
+        angle = _OCTAVE_ANGLE * k + offset
+        row = (np.cos(angle), np.sin(angle), 2.0**k, 17.3 * k + 5.1 * offset, amp, 2.0**-k, weight)
+        for column, value in zip(consts, row, strict=True):
+            column.append(np.float32(value))
+        amp *= gain
+    arrays = tuple(np.array(c, np.float32) for c in consts)
+    for a in arrays:
+        a.flags.writeable = False
+    return arrays
+
+
+_NO_FOOTPRINT = np.zeros(1, np.float32)
+
+
+def _octave_plan(n: int, octaves: int, gain: float, footprint, offset: float) -> tuple:
+    """Arguments of ``kernels.fbm_sum`` after the tile, coordinates and feature size: the
+    octave constants, the footprint (n,) float32 and whether weights are per point."""
+    per_point = footprint is not None and np.ndim(footprint) > 0
+    if per_point:
+        fp = np.asarray(footprint, np.float32).ravel()
+        if fp.size != n:
+            fp = np.ascontiguousarray(np.broadcast_to(fp, (n,)))
+        key = None
+    else:
+        fp = _NO_FOOTPRINT
+        key = None if footprint is None else float(np.float32(footprint))
+    return (
+        *_octave_constants(int(octaves), float(gain), float(offset), key, per_point),
+        fp,
+        per_point,
+    )
+
+
+def fbm(
+    x: np.ndarray,
+    y: np.ndarray,
+    octaves: int = 4,
+    gain: float = 0.5,
+    footprint: np.ndarray | float | None = None,
+    offset: float = 0.0,
+    fields: int = 4,
+) -> np.ndarray:
+    """Fractal sum of ``octaves`` noise octaves at ``(x, y)`` noise units, up to four
+    independent fields at once: ``(N, fields)``, roughly zero-mean with standard deviation ~1.
+
+    The compiled form of :func:`fbm_reference` (bit-identical to its first ``fields``
+    columns, ``kernels.fbm_sum``); fewer fields cost less.
+
+    Args:
+        x, y: coordinates (same shape), one unit = the wavelength of the first octave.
+        octaves: number of octaves (each doubles the frequency).
+        gain: amplitude ratio between successive octaves.
+        footprint: pixel size in noise units at each point (``(N,)`` or scalar); octaves
+            finer than it fade out. ``None`` keeps every octave.
+        offset: decorrelates fields sampled at the same coordinates (e.g. per material).
+        fields: how many of the four fields to return (the first ones).
+    """
+    if not 1 <= fields <= 4:
+        raise ValueError(f"fields must be 1..4, got {fields}")
+    if not kernels.enabled():
+        return fbm_reference(x, y, octaves, gain, footprint, offset, fields)
+    x = np.ascontiguousarray(x, np.float32).ravel()
+    y = np.ascontiguousarray(y, np.float32).ravel()
+    norm = sum(gain ** (2 * k) for k in range(octaves)) ** 0.5
+    plan = _octave_plan(x.size, octaves, gain, footprint, offset)
+    values, _ = _tiles()
+    total = kernels.fbm_sum(values, x, y, np.float32(FEATURE), *plan, int(fields))
     return total / np.float32(norm)
 
 
-def fbm_grad(
+def fbm_grad_reference(
     x: np.ndarray,
     y: np.ndarray,
     octaves: int = 3,
@@ -198,19 +288,39 @@ def fbm_grad(
     return total
 
 
+def fbm_grad(
+    x: np.ndarray,
+    y: np.ndarray,
+    octaves: int = 3,
+    gain: float = 0.5,
+    footprint: np.ndarray | float | None = None,
+    offset: float = 0.0,
+) -> np.ndarray:
+    """Gradient ``(N, 2)`` of a fractal sum of field 0: the compiled form of
+    :func:`fbm_grad_reference` (bit-identical, ``kernels.fbm_grad_sum``)."""
+    if not kernels.enabled():
+        return fbm_grad_reference(x, y, octaves, gain, footprint, offset)
+    x = np.ascontiguousarray(x, np.float32).ravel()
+    y = np.ascontiguousarray(y, np.float32).ravel()
+    plan = _octave_plan(x.size, octaves, gain, footprint, offset)
+    _, grad = _tiles()
+    return kernels.fbm_grad_sum(grad, x, y, np.float32(FEATURE), *plan)
+
+
 def solid(
     X: np.ndarray,
     octaves: int = 3,
     gain: float = 0.5,
     footprint: np.ndarray | float | None = None,
     offset: float = 0.0,
+    fields: int = 4,
 ) -> np.ndarray:
     """Pseudo-3-D noise at points ``X`` (3, N) in noise units: the normalised sum of fractal
-    noise on the three coordinate planes (no streaks along any single direction), four
-    independent unit-variance fields ``(N, 4)``."""
-    a = fbm(X[0], X[1], octaves, gain, footprint, offset)
-    a += fbm(X[1] + 31.7, X[2], octaves, gain, footprint, offset + 2.3)
-    a += fbm(X[2] - 12.9, X[0], octaves, gain, footprint, offset + 4.1)
+    noise on the three coordinate planes (no streaks along any single direction), up to four
+    independent unit-variance fields ``(N, fields)``."""
+    a = fbm(X[0], X[1], octaves, gain, footprint, offset, fields)
+    a += fbm(X[1] + 31.7, X[2], octaves, gain, footprint, offset + 2.3, fields)
+    a += fbm(X[2] - 12.9, X[0], octaves, gain, footprint, offset + 4.1, fields)
     return a * np.float32(3**-0.5)
 
 

@@ -149,7 +149,7 @@ class Ellipsoid(Primitive):
 
     def _open(self, X: np.ndarray) -> np.ndarray:
         """True where the canopy shell has a hole at points ``X`` (3, n)."""
-        n = noise.solid(X * np.float32(self.hole_scale) + np.float32(self.seed), 1)
+        n = noise.solid(X * np.float32(self.hole_scale) + np.float32(self.seed), 1, fields=1)
         return n[:, 0] < self.hole_level
 
     def _core(self, lo, ld, tmin):

@@ -388,9 +388,9 @@ def _profile(rng, s, X, Z, bank_h, bank_w, hill_amp, hill_start, hill_w, seed):
     rounded by a blur so slopes stay natural), a little small-scale relief; under water a
     gently deepening bed."""
     r = np.hypot(X, Z)
-    low = noise.fbm(X / 90 + seed, Z / 90, 4, gain=0.45)[:, 0].reshape(X.shape)
-    mid = noise.fbm(X / 20 - seed, Z / 20, 3, offset=0.5)[:, 0].reshape(X.shape)
-    small = noise.fbm(X / 4 + seed, Z / 4 - seed, 2, offset=1.1)[:, 0].reshape(X.shape)
+    low = noise.fbm(X / 90 + seed, Z / 90, 4, gain=0.45, fields=1)[:, 0].reshape(X.shape)
+    mid = noise.fbm(X / 20 - seed, Z / 20, 3, offset=0.5, fields=1)[:, 0].reshape(X.shape)
+    small = noise.fbm(X / 4 + seed, Z / 4 - seed, 2, offset=1.1, fields=1)[:, 0].reshape(X.shape)
     land = np.clip(s, 0, None)
     bank = bank_h * (1 - np.exp(-land / bank_w)) * (1 + 0.15 * mid)
     hills = hill_amp * (0.6 + 0.4 * np.tanh(1.2 * low) + 0.05 * mid)
@@ -415,15 +415,17 @@ def _forest(rng, family, s, X, Z, heights, seed):
         "town": rng.uniform(0.6, 1.2),
     }[family]
     gap = rng.uniform(1.0, 8.0) if family != "town" else 25.0
-    patches = noise.fbm(X / 45 + seed, Z / 45, 3, offset=3.3)[:, 0].reshape(X.shape)
-    edge = noise.fbm(X / 6 - seed, Z / 6, 2, offset=4.1)[:, 0].reshape(X.shape)
+    patches = noise.fbm(X / 45 + seed, Z / 45, 3, offset=3.3, fields=1)[:, 0].reshape(X.shape)
+    edge = noise.fbm(X / 6 - seed, Z / 6, 2, offset=4.1, fields=1)[:, 0].reshape(X.shape)
     fw = (patches + 0.25 * edge > level) & (s + 2.0 * edge > gap) & (heights > 0.2)
     # no copses smaller than ~10 m (they would be cones of canopy), soft 2 m edges
     disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (21, 21))
     fw = cv2.morphologyEx(fw.astype(np.uint8), cv2.MORPH_OPEN, disc).astype(np.float32)
     fw = cv2.GaussianBlur(fw, (0, 0), 2.0 / GRID_RES)
-    crowns = noise.fbm(X / 5.0 + seed, Z / 5.0, 2, gain=0.4, offset=5.7)[:, 0].reshape(X.shape)
-    stand = noise.fbm(X / 25 - seed, Z / 25, 2, offset=6.1)[:, 0].reshape(X.shape)
+    crowns = noise.fbm(X / 5.0 + seed, Z / 5.0, 2, gain=0.4, offset=5.7, fields=1)[:, 0].reshape(
+        X.shape
+    )
+    stand = noise.fbm(X / 25 - seed, Z / 25, 2, offset=6.1, fields=1)[:, 0].reshape(X.shape)
     canopy_h = rng.uniform(6.0, 13.0) * np.clip(1 + 0.15 * stand, 0.7, 1.3)
     canopy = canopy_h * _smooth(0.0, 1.0, fw) * np.clip(1 + 0.1 * crowns, 0.75, 1.25)
     canopy = cv2.GaussianBlur(canopy.astype(np.float32), (0, 0), 2.0 / GRID_RES)
@@ -467,7 +469,9 @@ def _family_camera(family: str, rng) -> float:
 
 def _azimuth_noise(az, freq, seed):
     """Smooth periodic noise of the azimuth (bays and headlands, no radial spikes)."""
-    return noise.fbm(np.cos(az) * freq + seed, np.sin(az) * freq, 2)[:, 0].reshape(az.shape)
+    return noise.fbm(np.cos(az) * freq + seed, np.sin(az) * freq, 2, fields=1)[:, 0].reshape(
+        az.shape
+    )
 
 
 def _lake(b: _Builder, rng, X, Z, d0, hfov, season, seed):

@@ -70,7 +70,7 @@ class Sky:
             cx = (D[0, i] * s) / self.cloud_scale + self.cloud_offset[0]
             cz = (D[2, i] * s) / self.cloud_scale + self.cloud_offset[1]
             fp = footprint * s / (up[i] * self.cloud_scale)
-            f = noise.fbm(cx, cz, octaves=5, gain=0.5, footprint=fp)
+            f = noise.fbm(cx, cz, octaves=5, gain=0.5, footprint=fp, fields=2)
             level = np.interp(self.cloud_cover, [0, 0.5, 1], [2.2, 0.0, -2.0])
             dens = np.clip((f[:, 0] - level) * 0.6, 0, 1) ** 0.8
             dens = dens * np.clip(up[i] * 8.0, 0, 1)  # thin out towards the horizon haze
@@ -90,7 +90,9 @@ class Sky:
         # distant ridges (farthest first, each nearer one covers it)
         az = np.arctan2(D[0], D[2])
         for base, amp, freq, phase, colour in self.ridges:
-            prof = noise.fbm(az * freq + phase, np.full(n, phase * 0.37, np.float32), octaves=4)
+            prof = noise.fbm(
+                az * freq + phase, np.full(n, phase * 0.37, np.float32), octaves=4, fields=1
+            )
             top = base + amp * (0.55 + 0.45 * prof[:, 0])
             land = elev < top
             if land.any():

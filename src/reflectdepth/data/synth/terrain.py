@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
+from reflectdepth.data.synth import kernels
 from reflectdepth.data.synth.noise import remap
 
 NOWHERE = -1000.0
@@ -170,7 +171,18 @@ class Terrain:
 
     def _march(self, orig, D, lo, hi, todo, s, t_out):
         """March rays ``todo`` with ``s`` uniform steps over [lo, hi], bisect the first
-        crossing, write hits into ``t_out``."""
+        crossing, write hits into ``t_out``: ``kernels.terrain_march``, compiled and
+        bit-identical to :meth:`_march_reference`."""
+        if not kernels.enabled():
+            return self._march_reference(orig, D, lo, hi, todo, s, t_out)
+        kernels.terrain_march(
+            self.heights, self.x0, self.z0, self.res, self.cam_height,
+            np.ascontiguousarray(orig, np.float32), np.ascontiguousarray(D, np.float32),
+            lo, hi, todo, s, t_out,
+        )  # fmt: skip
+
+    def _march_reference(self, orig, D, lo, hi, todo, s, t_out):
+        """:meth:`_march` in NumPy, all rays of a chunk stepped at once (the reference)."""
         frac = (np.arange(s + 1, dtype=np.float32) / s)[None, :]
         for start in range(0, todo.size, 8192):
             idx = todo[start : start + 8192]
