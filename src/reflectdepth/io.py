@@ -415,10 +415,19 @@ def _check_2d(arr: Any, what: str) -> np.ndarray:
     return arr
 
 
-def write_image_png(path: PathLike, image: np.ndarray) -> Path:
+PNG_COMPRESS_LEVEL = 6
+"""zlib level of the PNG writers (Pillow's default). The pixels are lossless at every level;
+lower levels write faster and larger files (``reflectdepth synth`` uses 1: a 512x256 scene's
+three PNGs in ~15 instead of ~60 ms, ~10 % more bytes)."""
+
+
+def write_image_png(
+    path: PathLike, image: np.ndarray, compress_level: int = PNG_COMPRESS_LEVEL
+) -> Path:
     """Write an RGB ``(H, W, 3)`` or gray ``(H, W)`` image as 8-bit PNG, atomically.
 
     ``uint8`` is written as is; float images are taken as ``[0, 1]`` (clipped, rounded).
+    ``compress_level`` 0..9 trades speed for size (``PNG_COMPRESS_LEVEL``).
     """
     image = np.asarray(image)
     if image.dtype != np.uint8:
@@ -426,31 +435,41 @@ def write_image_png(path: PathLike, image: np.ndarray) -> Path:
     if not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] in (3, 4))):
         raise ValueError(f"image must be (H, W), (H, W, 3) or (H, W, 4), got {image.shape}")
     with atomic_path(path) as tmp:
-        Image.fromarray(np.ascontiguousarray(image)).save(tmp, format="PNG")
+        Image.fromarray(np.ascontiguousarray(image)).save(
+            tmp, format="PNG", compress_level=compress_level
+        )
     return Path(path)
 
 
-def write_depth_png16(path: PathLike, depth: np.ndarray, scale: float = 256.0) -> Path:
+def write_depth_png16(
+    path: PathLike,
+    depth: np.ndarray,
+    scale: float = 256.0,
+    compress_level: int = PNG_COMPRESS_LEVEL,
+) -> Path:
     """Write ``depth`` ``(H, W)`` metres as a 16-bit PNG holding ``round(metres * scale)``.
 
     Invalid depth (NaN, inf, ``<= 0``) is written as 0; valid depth is clipped to
     ``[1, 65535]`` so it stays valid (range ``1/scale`` .. ``65535/scale`` m, 256 m at the
-    default scale). Atomic.
+    default scale). Atomic. ``compress_level`` as in :func:`write_image_png`.
     """
     depth = clean_depth(_check_2d(depth, "depth"))
     values = np.clip(np.rint(depth.astype(np.float64) * scale), 1, 65535).astype(np.uint16)
     values[depth <= 0] = 0
     with atomic_path(path) as tmp:
-        Image.fromarray(values).save(tmp, format="PNG")
+        Image.fromarray(values).save(tmp, format="PNG", compress_level=compress_level)
     return Path(path)
 
 
-def write_mask_png(path: PathLike, mask: np.ndarray) -> Path:
-    """Write a mask ``(H, W)`` (nonzero/True = water) as an 8-bit PNG with values 0/255."""
+def write_mask_png(
+    path: PathLike, mask: np.ndarray, compress_level: int = PNG_COMPRESS_LEVEL
+) -> Path:
+    """Write a mask ``(H, W)`` (nonzero/True = water) as an 8-bit PNG with values 0/255
+    (``compress_level`` as in :func:`write_image_png`)."""
     mask = _check_2d(mask, "mask")
     values = np.where(mask != 0, np.uint8(255), np.uint8(0)).astype(np.uint8)
     with atomic_path(path) as tmp:
-        Image.fromarray(values).save(tmp, format="PNG")
+        Image.fromarray(values).save(tmp, format="PNG", compress_level=compress_level)
     return Path(path)
 
 

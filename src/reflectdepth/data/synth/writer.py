@@ -85,15 +85,24 @@ def _prepare(out: Path) -> None:
         (out / sub).mkdir(parents=True, exist_ok=True)
 
 
+PNG_COMPRESS_LEVEL = 1
+"""zlib level of the dataset's PNGs. Lossless at any level (the same pixels); at Pillow's
+default 6, encoding took ~60 ms of a 512x256 scene's ~450 ms, at 1 ~15 ms for ~10 % more
+bytes."""
+
+
 def _write_scene(job: tuple[str, int, int, int, int]) -> tuple[int, dict]:
     """Render and write one scene; returns (index, cameras.json record)."""
     out, index, seed, width, height = job
     root = Path(out)
     name = scene_name(index)
     scene = render_scene(scene_seed(seed, index), width, height)
-    io.write_image_png(root / "rgb" / f"{name}.png", scene.rgb)
-    io.write_depth_png16(root / "depth" / f"{name}.png", scene.depth, scale=256.0)
-    io.write_mask_png(root / "mask" / f"{name}.png", scene.mask)
+    level = PNG_COMPRESS_LEVEL
+    io.write_image_png(root / "rgb" / f"{name}.png", scene.rgb, compress_level=level)
+    io.write_depth_png16(
+        root / "depth" / f"{name}.png", scene.depth, scale=256.0, compress_level=level
+    )
+    io.write_mask_png(root / "mask" / f"{name}.png", scene.mask, compress_level=level)
     return index, scene.camera_entry()
 
 
