@@ -9,9 +9,11 @@ Three measurements, in this order:
    (``reflectdepth.data.synth.kernels``) and with the NumPy references they replace
    (``kernels.disabled()``), scene by scene in turn so both see the same machine; the two
    renders are checked to be byte-identical.
-2. The three PNGs of one scene at Pillow's default zlib level (6) and at the dataset's
+2. With ``--stages N``: where a scene's time goes (N scenes, one process, timers wrapped
+   around the renderer's stage functions; inclusive times, so nested stages overlap).
+3. The three PNGs of one scene at Pillow's default zlib level (6) and at the dataset's
    (``writer.PNG_COMPRESS_LEVEL``).
-3. ``write_dataset`` end to end (render + PNG writing + cameras.json, worker processes
+4. ``write_dataset`` end to end (render + PNG writing + cameras.json, worker processes
    started with ``spawn``): images/s, and the CPU time of the run per image.
 
 Prints the figures with the command line, CPU model and core count and writes them into the
@@ -81,6 +83,57 @@ def compare_render(n: int, w: int, h: int) -> dict:
     }
 
 
+# (module, attribute, label, nested in): the stages timed by --stages
+_STAGES = [
+    ("generate", "build_scene", "scene construction (heightfields, objects)", ""),
+    ("generate", "render", "rendering", ""),
+    ("render", "trace", "ray tracing (closest hits)", "rendering"),
+    ("terrain.Terrain", "intersect", "terrain", "ray tracing"),
+    ("render", "_shade", "shading", "rendering"),
+    ("render", "occluded", "sun shadow rays", "shading"),
+    ("noise", "fbm", "noise octaves (all callers)", "construction, tracing, shading"),
+    ("render", "_tonemap", "tone mapping", "rendering"),
+]
+
+
+def stage_times(n: int, w: int, h: int) -> list[list[object]]:
+    """Inclusive wall ms per image of each of ``_STAGES`` over ``n`` scenes (timers wrapped
+    around the functions for the measurement only)."""
+    import functools
+    import importlib
+
+    totals = {label: 0.0 for _, _, label, _ in _STAGES}
+    restore = []
+    for path, attr, label, _ in _STAGES:
+        mod_name, _, cls = path.partition(".")
+        owner = importlib.import_module(f"reflectdepth.data.synth.{mod_name}")
+        owner = getattr(owner, cls) if cls else owner
+        original = getattr(owner, attr)
+
+        def timed(*a, _f=original, _label=label, **k):
+            t = time.perf_counter()
+            try:
+                return _f(*a, **k)
+            finally:
+                totals[_label] += time.perf_counter() - t
+
+        setattr(owner, attr, functools.wraps(original)(timed))
+        restore.append((owner, attr, original))
+    try:
+        render_scene(0, 64, 32)
+        totals = dict.fromkeys(totals, 0.0)
+        t0 = time.perf_counter()
+        for i in range(n):
+            render_scene(scene_seed(0, i), w, h)
+        whole = time.perf_counter() - t0
+    finally:
+        for owner, attr, original in restore:
+            setattr(owner, attr, original)
+    rows = [["render_scene (whole)", f"{1000 * whole / n:.0f}", ""]]
+    rows += [[label, f"{1000 * totals[label] / n:.0f}", inside] for _, _, label, inside in _STAGES]
+    return rows
+
+
 def png_cost(w: int, h: int) -> dict:
     """CPU ms for one scene's rgb, depth and mask PNGs at zlib level 6 and the dataset's."""
     scene = render_scene(scene_seed(0, 0), w, h)
@@ -110,6 +163,9 @@ def main() -> None:
         default=10,
         help="scenes timed with render_scene alone, with and without kernels (0: skip)",
     )
+    parser.add_argument(
+        "--stages", type=int, default=0, help="also time the stages over this many scenes"
+    )
     parser.add_argument("--json", help="write the results here")
     parser.add_argument("--keep", help="write the dataset here instead of a temporary folder")
     parser.add_argument("--no-record", action="store_true", help="leave BENCHMARKS.md alone")
@@ -133,6 +189,8 @@ def main() -> None:
     monitor = _report.LoadMonitor().start()
     if args.render_only:
         result.update(compare_render(args.render_only, w, h))
+    if args.stages:
+        result["stages"] = stage_times(args.stages, w, h)
     result.update(png_cost(w, h))
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(args.keep) if args.keep else Path(tmp) / "synth"
@@ -186,6 +244,12 @@ def _format(r: dict, w: int, h: int, args) -> str:
         ]
     )
     table = _report.table(["what", "NumPy references", "kernels (default)", "ratio"], rows)
+    if "stages" in r:
+        table += (
+            f"\n\nWhere a {w}x{h} scene's time goes (`--stages {args.stages}`: one process, "
+            "wall ms per image, inclusive):\n\n"
+            + _report.table(["stage", "ms / image", "inside"], r["stages"])
+        )
     return (
         f"{table}\n\n`write_dataset`, {args.num} scenes {w}x{h}, {args.workers} workers: "
         f"**{r['images_per_second']:.2f} images/s** ({r['write_dataset_seconds']:.1f} s wall, "

@@ -1,17 +1,20 @@
 """Compiled (numba) kernels for the generator's hot loops, bit-identical to the NumPy code.
 
-The renderer is written in vectorised NumPy, one pass over all rays per operation. Where a
-stage is a short chain of elementwise operations called thousands of times per image on
-small arrays (the noise octaves behind every texture, canopy hole and terrain ridge), the
-per-call overhead of NumPy and the memory traffic of its temporaries dominate; these kernels
-do the whole chain per point in one loop.
+The renderer is written in vectorised NumPy, one pass over all rays per operation. For the
+noise octaves (behind every texture, canopy hole and terrain ridge) and the terrain march,
+these kernels run the same chain of operations per point in one loop, which skips work the
+array code cannot: octaves already faded out at a point, noise fields the caller does not
+use, march samples past a ray's first crossing. Per lookup they are no faster than OpenCV's
+SIMD ``remap``; the generator gains ~10 % (BENCHMARKS.md, "Synthetic generator").
 
 Each kernel reproduces its NumPy reference exactly — the same float32 operations in the same
 order, with no fast-math — so a dataset rendered with them is byte-identical to one rendered
-without (``tests/test_synth_kernels.py`` checks this against the references in
-:mod:`reflectdepth.data.synth.noise`). The one operation NumPy does not have is OpenCV's
-bilinear interpolation: ``cv2.remap`` (OpenCV >= 4.11) blends with fused multiply-adds,
-``v0 + a·(v1 - v0)``, which :func:`_fma32` issues as LLVM's ``fma``.
+without (``tests/test_synth_kernels.py`` checks functions and whole scenes against the
+references in :mod:`~reflectdepth.data.synth.noise` and :mod:`~reflectdepth.data.synth.terrain`).
+The one operation NumPy does not have is OpenCV's bilinear interpolation, reproduced as
+OpenCV 5.1 computes it: for 1, 3 and 4 channels exact fractions blended by fused
+multiply-adds, ``v0 + a·(v1 - v0)`` (:func:`_fma32` issues LLVM's ``fma``); for 2 channels
+its older path, fractions rounded to 1/32 and four table weights (:func:`_lookup2`).
 
 Compiled on first use and cached on disk beside this file (numba's ``cache=True``; the
 first call in a fresh install takes a few seconds). ``REFLECTDEPTH_SYNTH_KERNELS=0`` in the
@@ -161,8 +164,8 @@ def fbm_sum(tile, x, y, feature, cos_k, sin_k, freq_k, shift_k, amp_k, wavelengt
     octave's rotation ``cos_k, sin_k``, frequency ``freq_k`` and shift ``shift_k`` (float32,
     (K,)), weighted by :func:`_weight`; from the first octave whose weight is not positive
     on, the octaves are skipped (the weight falls with ``k``). Points with a non-finite
-    coordinate get NaN. Returns the first ``fields`` (1..4) of the tile's channels,
-    ``(N, fields)`` float32, N = ``x.size``.
+    coordinate get NaN (unless every octave is faded out there). Returns the first
+    ``fields`` (1..4) of the tile's channels, ``(N, fields)`` float32, N = ``x.size``.
     """
     n = x.size
     size = tile.shape[0]
