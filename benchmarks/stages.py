@@ -7,8 +7,11 @@ fp32 and bf16 matmul rates measured in the same run as the ceiling.
     .venv/bin/python benchmarks/stages.py [--cases cpu:256x128,cpu:512x256,paper:1024x512]
         [--repeats 5] [--compile] [--onnx] [--json FILE]
 
-The paper case on two CPU cores takes many minutes (two width-64 U-Nets, 771 GFLOP each);
-``--paper-repeats`` keeps it short. ``--flops-only`` records just the parameters and FLOPs
+It runs under the allocator set-up the ``reflectdepth`` command uses (``reflectdepth.runtime``:
+glibc tunables by default; ``REFLECTDEPTH_ALLOCATOR=system`` measures without), re-executing
+itself once at start-up as the command does. The paper case on two CPU cores takes many
+minutes (two width-64 U-Nets, 771 GFLOP each); ``--paper-repeats`` keeps it short.
+``--flops-only`` records just the parameters and FLOPs
 (no timing, so any machine load is fine).
 """
 
@@ -16,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -23,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import _report  # noqa: E402
 
-from reflectdepth import bench  # noqa: E402
+from reflectdepth import bench, runtime  # noqa: E402
 
 
 def case_table(result: dict) -> str:
@@ -88,6 +92,9 @@ def main() -> int:
     p.add_argument("--flops-only", action="store_true",
                    help="only parameters and FLOPs per stage (no timing)")  # fmt: skip
     args = p.parse_args()
+    env = runtime.allocator_env()
+    if env is not None:  # glibc reads its tunables only at start-up
+        os.execve(sys.executable, [sys.executable, *sys.argv], env)
     if args.flops_only:
         text = flops_table(args.cases.split(","))
         print(f"{_report.command()}\n{_report.machine()}\n{text}")
