@@ -14,7 +14,9 @@ references in :mod:`~reflectdepth.data.synth.noise` and :mod:`~reflectdepth.data
 The one operation NumPy does not have is OpenCV's bilinear interpolation, reproduced as
 OpenCV 5.1 computes it: for 1, 3 and 4 channels exact fractions blended by fused
 multiply-adds, ``v0 + a·(v1 - v0)`` (:func:`_fma32` issues LLVM's ``fma``); for 2 channels
-its older path, fractions rounded to 1/32 and four table weights (:func:`_lookup2`).
+its older path, fractions rounded to 1/32 and four table weights (:func:`_lookup2`). The
+references' own last bits depend on the CPU (OpenCV's and BLAS's kernels are chosen per
+instruction set); the match holds where the CPU has FMA (x86-64 since 2013, 64-bit Arm).
 
 Compiled on first use and cached on disk beside this file (numba's ``cache=True``; the
 first call in a fresh install takes a few seconds). ``REFLECTDEPTH_SYNTH_KERNELS=0`` in the

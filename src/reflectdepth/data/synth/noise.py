@@ -131,18 +131,9 @@ def fbm_reference(
     offset: float = 0.0,
     fields: int = 4,
 ) -> np.ndarray:
-    """Fractal sum of ``octaves`` noise octaves at ``(x, y)`` noise units, four independent
-    fields at once: ``(N, 4)``, roughly zero-mean with standard deviation ~1.
-
-    Args:
-        x, y: coordinates (same shape), one unit = the wavelength of the first octave.
-        octaves: number of octaves (each doubles the frequency).
-        gain: amplitude ratio between successive octaves.
-        footprint: pixel size in noise units at each point (``(N,)`` or scalar); octaves
-            finer than it fade out. ``None`` keeps every octave.
-        offset: decorrelates fields sampled at the same coordinates (e.g. per material).
-        fields: how many of the four fields to return (the first ones).
-    """
+    """:func:`fbm` in NumPy, one ``cv2.remap`` of all four fields per octave: the reference
+    that ``kernels.fbm_sum`` reproduces bit for bit (``(N, fields)``, the first ``fields``
+    of the four)."""
     x = np.asarray(x, np.float32).ravel()
     y = np.asarray(y, np.float32).ravel()
     total = np.zeros((x.size, 4), np.float32)
@@ -170,7 +161,8 @@ def _octave_constants(
 ):
     """The per-octave constants of :func:`fbm_reference` for ``kernels.fbm_sum``, each float32
     (K,): rotation cosine and sine, frequency, shift, amplitude, wavelength and the weight
-    (for a scalar or no ``footprint``; with ``per_point`` the kernel weighs each point)."""
+    (for a scalar or no ``footprint``, octaves cut where it fades to 0; with ``per_point``
+    the kernel weighs each point and this column is unused)."""
     consts: list[list[np.float32]] = [[] for _ in range(7)]
     amp = 1.0
     for k in range(octaves):
@@ -258,10 +250,8 @@ def fbm_grad_reference(
     footprint: np.ndarray | float | None = None,
     offset: float = 0.0,
 ) -> np.ndarray:
-    """Gradient ``(N, 2)`` (per noise unit, in the ``(x, y)`` axes) of a fractal sum of field 0,
-    for bump mapping. Each octave's gradient is rotated back into the caller's axes; an
-    octave's amplitude ``gain**k`` times its frequency ``2**k`` gives rougher bumps at
-    ``gain > 0.5``."""
+    """:func:`fbm_grad` in NumPy, one ``cv2.remap`` per octave: the reference that
+    ``kernels.fbm_grad_sum`` reproduces bit for bit."""
     x = np.asarray(x, np.float32).ravel()
     y = np.asarray(y, np.float32).ravel()
     total = np.zeros((x.size, 2), np.float32)
@@ -296,8 +286,11 @@ def fbm_grad(
     footprint: np.ndarray | float | None = None,
     offset: float = 0.0,
 ) -> np.ndarray:
-    """Gradient ``(N, 2)`` of a fractal sum of field 0: the compiled form of
-    :func:`fbm_grad_reference` (bit-identical, ``kernels.fbm_grad_sum``)."""
+    """Gradient ``(N, 2)`` (per noise unit, in the ``(x, y)`` axes) of a fractal sum of field 0,
+    for bump mapping. Each octave's gradient is rotated back into the caller's axes; an
+    octave's amplitude ``gain**k`` times its frequency ``2**k`` gives rougher bumps at
+    ``gain > 0.5``. Compiled (``kernels.fbm_grad_sum``), bit-identical to
+    :func:`fbm_grad_reference`."""
     if not kernels.enabled():
         return fbm_grad_reference(x, y, octaves, gain, footprint, offset)
     x = np.ascontiguousarray(x, np.float32).ravel()
