@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from reflectdepth import io
+from reflectdepth.data.synth import kernels
 from reflectdepth.data.synth.generate import render_scene, scene_seed
 from reflectdepth.errors import UserError
 
@@ -106,6 +107,14 @@ def _write_scene(job: tuple[str, int, int, int, int]) -> tuple[int, dict]:
     return index, scene.camera_entry()
 
 
+def _warm_kernels() -> None:
+    """Compile (or load) the generator's numba kernels here before the workers start, so
+    that they read numba's on-disk cache instead of all compiling and writing it at once (a
+    small scene exercises every kernel with the argument types of a real one)."""
+    if kernels.enabled():
+        render_scene(0, 64, 32)
+
+
 def _init_worker() -> None:
     import cv2
 
@@ -179,6 +188,7 @@ def write_dataset(
         if workers == 1:
             results = map(_write_scene, jobs)
         else:
+            _warm_kernels()
             pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker)
             results = pool.imap_unordered(_write_scene, jobs, chunksize=1)
         for index, entry in results:
