@@ -223,6 +223,29 @@ def test_depth_png16_round_trip_and_invalid(tmp_path):
     assert (out[valid] > 0).all()
 
 
+def test_png_compress_level_changes_bytes_not_pixels(tmp_path):
+    """The dataset writer's fast zlib level: same decoded arrays, a larger file."""
+    rng = np.random.default_rng(4)
+    v, u = np.mgrid[0:64, 0:96]
+    image = np.stack([u * 2, v * 3, (u + v) % 256], -1).astype(np.uint8)
+    image[::7] = rng.integers(0, 256, image[::7].shape, dtype=np.uint8)
+    depth = (1.0 + u * 0.37 + v * 0.05).astype(np.float32)
+    mask = (u + v) % 5 == 0
+    sizes = {}
+    for level in (1, 9):
+        paths = [tmp_path / f"{name}{level}.png" for name in ("rgb", "depth", "mask")]
+        io.write_image_png(paths[0], image, compress_level=level)
+        io.write_depth_png16(paths[1], depth, compress_level=level)
+        io.write_mask_png(paths[2], mask, compress_level=level)
+        np.testing.assert_array_equal(io.read_image(paths[0]), image)
+        np.testing.assert_array_equal(
+            io.read_depth(paths[1]), io.read_depth(tmp_path / "depth1.png")
+        )
+        np.testing.assert_array_equal(io.read_mask(paths[2]), mask)
+        sizes[level] = sum(p.stat().st_size for p in paths)
+    assert sizes[1] > sizes[9]
+
+
 def test_depth_png16_custom_scale_and_range(tmp_path):
     depth = np.array([[0.001, 1.5, 300.0, 0.0]], np.float32)
     io.write_depth_png16(tmp_path / "d.png", depth, scale=1000.0)

@@ -415,19 +415,19 @@ def _check_2d(arr: Any, what: str) -> np.ndarray:
     return arr
 
 
-PNG_COMPRESS_LEVEL = 6
+DEFAULT_PNG_COMPRESS_LEVEL = 6
 """zlib level of the PNG writers (Pillow's default). The pixels are lossless at every level;
 lower levels write faster and larger files (``reflectdepth synth`` uses 1: a 512x256 scene's
 three PNGs in ~15 instead of ~60 ms, ~10 % more bytes)."""
 
 
 def write_image_png(
-    path: PathLike, image: np.ndarray, compress_level: int = PNG_COMPRESS_LEVEL
+    path: PathLike, image: np.ndarray, compress_level: int = DEFAULT_PNG_COMPRESS_LEVEL
 ) -> Path:
     """Write an RGB ``(H, W, 3)`` or gray ``(H, W)`` image as 8-bit PNG, atomically.
 
     ``uint8`` is written as is; float images are taken as ``[0, 1]`` (clipped, rounded).
-    ``compress_level`` 0..9 trades speed for size (``PNG_COMPRESS_LEVEL``).
+    ``compress_level`` 0..9 trades speed for size (``DEFAULT_PNG_COMPRESS_LEVEL``).
     """
     image = np.asarray(image)
     if image.dtype != np.uint8:
@@ -445,7 +445,7 @@ def write_depth_png16(
     path: PathLike,
     depth: np.ndarray,
     scale: float = 256.0,
-    compress_level: int = PNG_COMPRESS_LEVEL,
+    compress_level: int = DEFAULT_PNG_COMPRESS_LEVEL,
 ) -> Path:
     """Write ``depth`` ``(H, W)`` metres as a 16-bit PNG holding ``round(metres * scale)``.
 
@@ -462,7 +462,7 @@ def write_depth_png16(
 
 
 def write_mask_png(
-    path: PathLike, mask: np.ndarray, compress_level: int = PNG_COMPRESS_LEVEL
+    path: PathLike, mask: np.ndarray, compress_level: int = DEFAULT_PNG_COMPRESS_LEVEL
 ) -> Path:
     """Write a mask ``(H, W)`` (nonzero/True = water) as an 8-bit PNG with values 0/255
     (``compress_level`` as in :func:`write_image_png`)."""
