@@ -151,9 +151,12 @@ def _weight(k, i, amp_k, wavelength_k, weights_k, footprint, per_point):
 
 
 @numba.njit(**_JIT)
-def _texel(a, freq, shift, feature, size):
-    """Tile coordinate of one rotated, scaled, shifted octave coordinate, wrapped."""
-    return _floor_wrap((a * freq + shift) * feature, size)
+def _octave_texels(x, y, c, s, freq, shift, feature, size):
+    """Wrapped tile coordinates ``(u, v)`` of point ``(x, y)`` in one octave: rotated by
+    ``(c, s)``, scaled by ``freq``, shifted by ``±shift``, times ``feature`` texels per unit."""
+    u = _floor_wrap(((c * x - s * y) * freq + shift) * feature, size)
+    v = _floor_wrap(((s * x + c * y) * freq - shift) * feature, size)
+    return u, v
 
 
 @numba.njit(**_JIT)
@@ -180,8 +183,7 @@ def fbm_sum(tile, x, y, feature, cos_k, sin_k, freq_k, shift_k, amp_k, wavelengt
             if not wk > 0:
                 break
             c, s = cos_k[k], sin_k[k]
-            u = _texel(c * x[i] - s * y[i], freq_k[k], shift_k[k], feature, size)
-            v = _texel(s * x[i] + c * y[i], freq_k[k], -shift_k[k], feature, size)
+            u, v = _octave_texels(x[i], y[i], c, s, freq_k[k], shift_k[k], feature, size)
             if not (np.isfinite(u) and np.isfinite(v)):
                 a0 = a1 = a2 = a3 = np.float32(np.nan)
                 break
@@ -216,8 +218,7 @@ def fbm_grad_sum(tile, x, y, feature, cos_k, sin_k, freq_k, shift_k, amp_k, wave
             if not wk > 0:
                 break
             c, s = cos_k[k], sin_k[k]
-            u = _texel(c * x[i] - s * y[i], freq_k[k], shift_k[k], feature, size)
-            v = _texel(s * x[i] + c * y[i], freq_k[k], -shift_k[k], feature, size)
+            u, v = _octave_texels(x[i], y[i], c, s, freq_k[k], shift_k[k], feature, size)
             if not (np.isfinite(u) and np.isfinite(v)):
                 a0 = a1 = np.float32(np.nan)
                 break

@@ -186,23 +186,23 @@ def _octave_constants(
 _NO_FOOTPRINT = np.zeros(1, np.float32)
 
 
-def _octave_plan(n: int, octaves: int, gain: float, footprint, offset: float) -> tuple:
-    """Arguments of ``kernels.fbm_sum`` after the tile, coordinates and feature size: the
-    octave constants, the footprint (n,) float32 and whether weights are per point."""
+def _kernel_args(x, y, octaves: int, gain: float, footprint, offset: float) -> tuple:
+    """Arguments of ``kernels.fbm_sum`` / ``fbm_grad_sum`` after the tile: the coordinates
+    (N,) float32, the feature size, the octave constants, the footprint (N,) float32 and
+    whether weights are per point."""
+    x = np.ascontiguousarray(x, np.float32).ravel()
+    y = np.ascontiguousarray(y, np.float32).ravel()
     per_point = footprint is not None and np.ndim(footprint) > 0
     if per_point:
         fp = np.asarray(footprint, np.float32).ravel()
-        if fp.size != n:
-            fp = np.ascontiguousarray(np.broadcast_to(fp, (n,)))
+        if fp.size != x.size:
+            fp = np.ascontiguousarray(np.broadcast_to(fp, (x.size,)))
         key = None
     else:
         fp = _NO_FOOTPRINT
         key = None if footprint is None else float(np.float32(footprint))
-    return (
-        *_octave_constants(int(octaves), float(gain), float(offset), key, per_point),
-        fp,
-        per_point,
-    )
+    consts = _octave_constants(int(octaves), float(gain), float(offset), key, per_point)
+    return (x, y, np.float32(FEATURE), *consts, fp, per_point)
 
 
 def fbm(
@@ -233,13 +233,10 @@ def fbm(
         raise ValueError(f"fields must be 1..4, got {fields}")
     if not kernels.enabled():
         return fbm_reference(x, y, octaves, gain, footprint, offset, fields)
-    x = np.ascontiguousarray(x, np.float32).ravel()
-    y = np.ascontiguousarray(y, np.float32).ravel()
     norm = sum(gain ** (2 * k) for k in range(octaves)) ** 0.5
-    plan = _octave_plan(x.size, octaves, gain, footprint, offset)
     values, _ = _tiles()
-    total = kernels.fbm_sum(values, x, y, np.float32(FEATURE), *plan, int(fields))
-    return total / np.float32(norm)
+    args = _kernel_args(x, y, octaves, gain, footprint, offset)
+    return kernels.fbm_sum(values, *args, int(fields)) / np.float32(norm)
 
 
 def fbm_grad_reference(
@@ -293,11 +290,8 @@ def fbm_grad(
     :func:`fbm_grad_reference`."""
     if not kernels.enabled():
         return fbm_grad_reference(x, y, octaves, gain, footprint, offset)
-    x = np.ascontiguousarray(x, np.float32).ravel()
-    y = np.ascontiguousarray(y, np.float32).ravel()
-    plan = _octave_plan(x.size, octaves, gain, footprint, offset)
     _, grad = _tiles()
-    return kernels.fbm_grad_sum(grad, x, y, np.float32(FEATURE), *plan)
+    return kernels.fbm_grad_sum(grad, *_kernel_args(x, y, octaves, gain, footprint, offset))
 
 
 def solid(
