@@ -1,5 +1,6 @@
 """Evaluation harness: the DESIGN §8 rows, keys and values, oracle rows, perfect predictor."""
 
+import csv
 import hashlib
 import json
 import math
@@ -12,6 +13,8 @@ from reflectdepth import io
 from reflectdepth.cli import main
 from reflectdepth.errors import UserError
 from reflectdepth.evaluation import (
+    PER_IMAGE_COLUMNS,
+    PER_IMAGE_ROWS,
     ConstantDepthPredictor,
     dry_depth_prior,
     evaluate,
@@ -225,3 +228,80 @@ def test_dry_depth_prior_and_cli_constant_plane(dataset, tmp_path, capsys):
     assert code != 0 and "no usable samples" in capsys.readouterr().err
     code = main(["evaluate", "--data", str(dataset), "--baseline-depth", "3"])
     assert code != 0 and "--baseline-depth is for" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------ per image
+
+
+def test_per_image_records_are_the_values_the_rows_average(tmp_path):
+    names = write_dataset(tmp_path)
+    io.write_mask_png(tmp_path / "mask" / "s00.png", np.zeros((H, 96), bool))  # no water
+    predictor = ConstantDepthPredictor(4.0, plane="reflection")
+    result = evaluate(predictor, tmp_path, gt_mask=True, gt_plane=True, per_image=True)
+    records = result["per_image"]
+    assert [(r["name"], r["row"]) for r in records] == [
+        (name, row) for name in names for row in PER_IMAGE_ROWS
+    ]
+    assert all(list(r) == list(PER_IMAGE_COLUMNS) for r in records)
+    by_row = {row: [r for r in records if r["row"] == row] for row in PER_IMAGE_ROWS}
+    for region in ("entire", "non_reflective", "water"):
+        for key in DEPTH_METRIC_KEYS:
+            column = f"{region}_{key}"
+            assert np.nanmean([r[column] for r in by_row["predicted"]]) == pytest.approx(
+                result[region][key], abs=1e-12
+            )
+            for row in ("oracle_gt_mask", "oracle_gt_plane"):
+                mean = np.nanmean([r[column] for r in by_row[row]])
+                assert mean == pytest.approx(result[row][region][key], abs=1e-12)
+            assert all(math.isnan(r[column]) for r in by_row["metric_scale"]) == (
+                region != "entire"
+            )
+    metric = np.mean([r["entire_abs_rel"] for r in by_row["metric_scale"]])
+    assert metric == pytest.approx(result["metric_scale"]["abs_rel"], abs=1e-12)
+    # s00 has no water: its water cells are NaN, recall undefined, precision 0 (all called water)
+    s00 = by_row["predicted"][0]
+    assert math.isnan(s00["water_abs_rel"]) and math.isnan(s00["seg_recall"])
+    assert s00["seg_precision"] == 0.0 and s00["seg_fpr"] == 1.0
+    # segmentation scores only where the model predicted the mask
+    assert all(math.isnan(r["seg_precision"]) for r in by_row["oracle_gt_mask"])
+    assert all(0.0 <= r["seg_precision"] <= 1.0 for r in by_row["predicted"][1:])
+    # without a mask the constant's plane is the level one, the fixture's GT plane
+    errors = [r["plane_normal_error_deg"] for r in by_row["predicted"]]
+    assert errors == pytest.approx([0.0, 0.0, 0.0], abs=1e-6)
+    assert "per_image" not in evaluate(predictor, tmp_path, limit=1)
+
+
+def test_cli_evaluate_per_image_csv_matches_the_json(dataset, tiny_model, tmp_path, capsys):
+    out_csv, out_json = tmp_path / "res" / "per_image.csv", tmp_path / "res" / "metrics.json"
+    code = main(
+        ["evaluate", "--data", str(dataset), "--weights", str(tiny_model), "--gt-mask",
+         "--gt-plane", "--per-image", str(out_csv), "--json", str(out_json), "--no-progress"]
+    )  # fmt: skip
+    assert code == 0 and f"wrote {out_csv}" in capsys.readouterr().out
+    result = json.loads(out_json.read_text())
+    assert "per_image" not in result
+    with open(out_csv, newline="", encoding="utf-8") as fh:
+        reader = csv.DictReader(fh)
+        rows = list(reader)
+    assert reader.fieldnames == list(PER_IMAGE_COLUMNS) and reader.fieldnames[0] == "name"
+    for column in ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1"):
+        for region in ("entire", "non_reflective", "water"):
+            assert f"{region}_{column}" in reader.fieldnames
+    assert {"seg_precision", "seg_recall", "plane_normal_error_deg"} <= set(reader.fieldnames)
+    # three images with heights and planes: one line per image per row kind
+    assert sorted((r["name"], r["row"]) for r in rows) == sorted(
+        (name, row) for name in ("s00", "s01", "s02") for row in PER_IMAGE_ROWS
+    )
+    predicted = [r for r in rows if r["row"] == "predicted"]
+    mean = np.mean([float(r["entire_abs_rel"]) for r in predicted])
+    assert mean == pytest.approx(result["entire"]["abs_rel"], abs=1e-6)
+    assert all(0.0 <= float(r["seg_precision"]) <= 1.0 for r in predicted)
+    assert all(0.0 <= float(r["plane_normal_error_deg"]) <= 90.0 for r in predicted)
+    # the GT normal given to the model is not its prediction: no plane error there
+    assert all(r["plane_normal_error_deg"] == "" for r in rows if r["row"] == "oracle_gt_plane")
+    assert all(r["water_abs_rel"] == "" for r in rows if r["row"] == "metric_scale")
+    assert not list(out_csv.parent.glob(".*"))  # no temporary file left behind
+    code = main(["evaluate", "--data", str(dataset), "--baseline", "constant", "--per-image",
+                 str(tmp_path)])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 1 and len(err.strip().splitlines()) == 1 and "is a folder" in err

@@ -202,6 +202,67 @@ def test_shipped_configs_load(name):
         assert cfg.size == [1024, 512] and cfg.width == 64 and cfg.lr == pytest.approx(1e-4)
 
 
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        # Trainer(...) raises MisconfigurationException for these
+        (["check_val_every_n_epoch=null", "val_check_interval=0.5"], "every_n_epoch=null"),
+        (["val_check_interval=1.5"], r"val_check_interval=1.5: set a fraction in \[0.0, 1.0\]"),
+        (["limit_val_batches=-1"], "limit_val_batches=-1"),
+        (["limit_train_batches=2.5"], "limit_train_batches=2.5"),
+        (["max_steps=-5"], r"max_steps=-5: set -1 \(no limit\)"),
+        # fit divides by zero
+        (["check_val_every_n_epoch=0"], "check_val_every_n_epoch=0: set an int >= 1, or null"),
+        (["val_check_interval=0"], "val_check_interval=0: set a number of batches >= 1"),
+        # fit raises ValueError: more batches between validations than an epoch has
+        (["val_check_interval=10", "limit_train_batches=5"], "val_check_interval=10 > limit_train"),
+        # ours
+        (["checkpoint_every_n_steps=-1"], "checkpoint_every_n_steps=-1"),
+        (["num_sanity_val_steps=-3"], "num_sanity_val_steps=-3"),
+    ],
+)
+def test_trainer_combinations_lightning_rejects_are_config_errors(overrides, message):
+    with pytest.raises(UserError, match=message):
+        load_config("depth", overrides=overrides)
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        [],
+        ["check_val_every_n_epoch=null", "val_check_interval=500"],
+        ["val_check_interval=0.0"],
+        ["val_check_interval=2.0"],
+        ["val_check_interval=10", "limit_train_batches=5", "limit_val_batches=0"],
+        ["val_check_interval=10", "limit_train_batches=5", "check_val_every_n_epoch=null"],
+        ["num_sanity_val_steps=-1", "max_steps=0", "limit_train_batches=0"],
+    ],
+)
+def test_trainer_combinations_we_accept_build_a_trainer(overrides, tmp_path):
+    from reflectdepth.training import build_trainer
+
+    cfg = load_config("depth", overrides=[*overrides, "accelerator=cpu", "progress_bar=false"])
+    assert isinstance(build_trainer(cfg, tmp_path, "depth", logger=False), pl.Trainer)
+
+
+def test_float_val_check_interval_without_epochs_is_one_clear_line(dataset, tmp_path, capsys):
+    """configs/cpu_reflection.yaml validates every 500 batches (check_val_every_n_epoch: null);
+    a fraction of an epoch there used to end in Lightning's MisconfigurationException."""
+    from reflectdepth.cli import main
+
+    config = CONFIGS / "cpu_reflection.yaml"
+    pattern = "val_check_interval=1.0 with check_val_every_n_epoch=null: set val_check_interval"
+    with pytest.raises(UserError, match=pattern):
+        load_config("depth", config, ["val_check_interval=1.0"])
+    out = tmp_path / "run"
+    code = main(["train-depth", "--data", str(dataset), "--out", str(out), "--config",
+                 str(config), "val_check_interval=1.0"])  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 1 and len(err) == 1
+    assert "val_check_interval" in err[0] and "check_val_every_n_epoch" in err[0]
+    assert "internal error" not in err[0] and not out.exists()
+
+
 # ----------------------------------------------------------------------------- pieces
 
 

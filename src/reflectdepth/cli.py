@@ -211,6 +211,74 @@ def _run_predict(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_adapt(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "adapt",
+        help="adapt the model to your own unlabeled photos (self-supervised)",
+        description="Self-supervised adaptation to a folder of unlabeled photos of water "
+        "scenes (or a dataset's rgb/ with the K of its cameras.json; nothing else is read). "
+        "Starts from the shipped model (or --init), takes the water from its segmentation, "
+        "and fine-tunes the depth network on each photo's reflection: the stereo depth of the "
+        "dry pixels the water mirrors, with the initial model's shape kept elsewhere. Writes "
+        "RUN/model.safetensors + model.json (for predict/evaluate --weights), RUN/config.yaml, "
+        "RUN/last.ckpt, RUN/summary.json and logs. Overrides are config keys as key=value "
+        "(reflectdepth.training.config.AdaptConfig), e.g. lr=3e-5 prior_weight=0.5.",
+    )
+    p.add_argument("photos", metavar="PHOTOS", help="folder of photos (jpg/png...)")
+    p.add_argument("--out", required=True, help="run folder")
+    p.add_argument("--init", metavar="PATH", help="model bundle to start from (default: shipped)")
+    p.add_argument("--config", help="YAML of AdaptConfig keys")
+    p.add_argument(
+        "--max-minutes", type=float, metavar="M",
+        help="wall-clock budget of the whole command (default 25)",
+    )  # fmt: skip
+    p.add_argument("--steps", type=int, metavar="N", help="optimisation steps (default 1500)")
+    p.add_argument("--resume", action="store_true", help="continue RUN/last.ckpt")
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("--fov", type=float, metavar="DEG", help="horizontal field of view")
+    group.add_argument("--intrinsics", metavar="JSON", help="K for every photo (as predict)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides")
+    p.set_defaults(func=_run_adapt)
+
+
+def _run_adapt(args: argparse.Namespace) -> int:
+    from reflectdepth import pipeline
+    from reflectdepth.training.adapt import adapt
+
+    overrides = list(args.overrides)
+    if args.max_minutes is not None:
+        _positive_float("--max-minutes", args.max_minutes)
+        overrides.append(f"max_minutes={args.max_minutes}")
+    if args.steps is not None:
+        if args.steps < 1:
+            raise UserError(f"--steps must be >= 1, got {args.steps}")
+        overrides.append(f"max_steps={args.steps}")
+    if args.fov is not None:
+        pipeline.intrinsics_from_fov(64, 64, args.fov)  # validates the value
+    spec = pipeline.load_intrinsics(args.intrinsics) if args.intrinsics else None
+
+    def warn(name: str, reason: str) -> None:
+        print(f"reflectdepth adapt: warning: skipped {name}: {reason}", file=sys.stderr)
+
+    summary = adapt(
+        args.photos, args.out, init=args.init, config=args.config, overrides=overrides,
+        resume=args.resume, fov=args.fov, intrinsics=spec, progress=not args.no_progress,
+        on_skip=warn,
+    )  # fmt: skip
+    before, after = summary["loss_before"], summary["loss_after"]
+    print(
+        f"adapted on {summary['used']} of {summary['photos']} photos "
+        f"({summary['with_stereo_depth']} with reflection stereo depth, "
+        f"{len(summary['skipped'])} skipped), {summary['steps']} steps "
+        f"(stopped by {summary['stopped_by']}), {summary['minutes']:.1f} min\n"
+        f"loss {before['loss']:.4f} -> {after['loss']:.4f} (stereo {before['stereo']:.4f} -> "
+        f"{after['stereo']:.4f}, prior {before['prior']:.4f} -> {after['prior']:.4f})\n"
+        f"model for predict/evaluate: {Path(args.out) / 'model.safetensors'}"
+    )
+    return 0
+
+
 def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "evaluate",
@@ -227,6 +295,13 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gt-mask", action="store_true", help="add the oracle GT-mask rows")
     p.add_argument("--gt-plane", action="store_true", help="add the oracle GT-plane-normal rows")
     p.add_argument("--json", metavar="FILE", help="write the results as JSON")
+    p.add_argument(
+        "--per-image", metavar="FILE",
+        help="write each image's metrics as CSV: one line per image and row (predicted, "
+        "metric_scale, oracle_*), name first; the three regions' depth metrics, that photo's "
+        "segmentation scores (predicted masks) and plane-normal error in degrees against the "
+        "GT plane (predicted normals); an empty cell where a region has no pixel",
+    )  # fmt: skip
     p.add_argument("--limit", type=int, default=None, help="evaluate the first N images only")
     p.add_argument(
         "--refine", type=int, default=0, metavar="STEPS",
@@ -267,6 +342,8 @@ def _run_evaluate(args: argparse.Namespace) -> int:
         raise UserError("--refine needs a model, not --baseline")
     _positive_float("--refine-lr", args.refine_lr)
     _positive_float("--baseline-depth", args.baseline_depth)
+    if args.per_image and Path(args.per_image).is_dir():
+        raise UserError(f"--per-image {args.per_image}: is a folder, expected a CSV file name")
     if args.baseline_depth is not None and args.baseline != "constant-plane":
         raise UserError("--baseline-depth is for --baseline constant-plane")
     if args.baseline == "constant":
@@ -290,13 +367,17 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     result = evaluation.evaluate(
         predictor, args.data, split, gt_mask=args.gt_mask, gt_plane=args.gt_plane,
         limit=args.limit, refine_steps=args.refine, refine_lr=args.refine_lr,
-        progress=not args.no_progress,
+        progress=not args.no_progress, per_image=bool(args.per_image),
         meta={"command": _command_line(), "weights": args.weights, "baseline": args.baseline},
     )  # fmt: skip
+    records = result.pop("per_image", None)
     print(evaluation.format_tables(result))
     if args.json:
         evaluation.write_results(args.json, result)
         print(f"wrote {args.json}")
+    if records is not None:
+        evaluation.write_per_image_csv(args.per_image, records)
+        print(f"wrote {args.per_image}")
     return 0
 
 
@@ -529,6 +610,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_training(sub)
     _add_predict(sub)
     _add_evaluate(sub)
+    _add_adapt(sub)
     _add_demo(sub)
     _add_bench(sub)
     _add_export(sub)
@@ -545,14 +627,23 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"reflectdepth: error: {exc}", file=sys.stderr)
             return 1
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra and getattr(args, "command", None) == "adapt":
+        # adapt PHOTOS --out RUN key=value: argparse gives positionals after options back
+        if all("=" in item and not item.startswith("-") for item in extra):
+            args.overrides = [*args.overrides, *extra]
+            extra = []
+    if extra:
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
-        print("reflectdepth: interrupted", file=sys.stderr)
+        resumable = args.command in ("adapt", "train-seg", "train-depth")
+        hint = f"; --resume continues {args.out}/last.ckpt" if resumable else ""
+        print(f"reflectdepth: interrupted{hint}", file=sys.stderr)
         return 130
     except (UserError, FileNotFoundError, NotADirectoryError, PermissionError, ValueError) as exc:
         if os.environ.get("REFLECTDEPTH_DEBUG"):

@@ -26,10 +26,18 @@ per-image median scaling unless stated):
 
 All values are fractions (multiply by 100 for %); ``meta`` records counts, the data, the
 split and the model.
+
+With ``per_image=True`` the result also holds ``"per_image"``: one record per image and row
+kind (:data:`PER_IMAGE_ROWS`; the kinds that apply to that image), columns
+:data:`PER_IMAGE_COLUMNS` — the very per-image depth metrics the rows above average (NaN where a
+region has no valid pixel), that photo's segmentation scores where the mask was predicted, and
+the angle between the predicted plane normal and the GT one (``cameras.json`` ``"plane"``)
+where the normal was predicted. :func:`write_per_image_csv` writes them.
 """
 
 from __future__ import annotations
 
+import csv
 import math
 import os
 from collections.abc import Iterable, Mapping, Sequence
@@ -46,12 +54,22 @@ from reflectdepth.metrics import (
     SEGMENTATION_METRIC_KEYS,
     DepthMetricAccumulator,
     SegmentationAccumulator,
+    segmentation_metrics,
 )
 from reflectdepth.pipeline import Prediction, default_intrinsics
 
 PathLike = str | os.PathLike
 REGIONS = ("entire", "non_reflective", "water")
 MAX_DEPTH = 120.0
+# per-image records: "predicted" is the main entire / non_reflective / water rows
+PER_IMAGE_ROWS = ("predicted", "metric_scale", "oracle_gt_mask", "oracle_gt_plane")
+PER_IMAGE_COLUMNS = (
+    "name",
+    "row",
+    *(f"{region}_{key}" for region in REGIONS for key in DEPTH_METRIC_KEYS),
+    *(f"seg_{key}" for key in SEGMENTATION_METRIC_KEYS),
+    "plane_normal_error_deg",
+)
 
 
 class _RegionRows:
@@ -60,11 +78,17 @@ class _RegionRows:
     def __init__(self, max_depth: float) -> None:
         self.acc = {r: DepthMetricAccumulator(True, max_depth) for r in REGIONS}
 
-    def update(self, depth: torch.Tensor, gt: torch.Tensor, gt_water: torch.Tensor) -> None:
+    def update(
+        self, depth: torch.Tensor, gt: torch.Tensor, gt_water: torch.Tensor
+    ) -> dict[str, dict[str, torch.Tensor]]:
+        """Add one image; returns its per-image metrics by region."""
         entire = self.acc["entire"].update(depth, gt)
-        self.acc["non_reflective"].update(depth, gt, ~gt_water)
         scale = torch.nan_to_num(entire["scale"], nan=1.0)
-        self.acc["water"].update(depth, gt, gt_water, scale=scale)
+        return {
+            "entire": entire,
+            "non_reflective": self.acc["non_reflective"].update(depth, gt, ~gt_water),
+            "water": self.acc["water"].update(depth, gt, gt_water, scale=scale),
+        }
 
     def compute(self) -> dict[str, dict[str, float]]:
         return {r: a.compute() for r, a in self.acc.items()}
@@ -86,6 +110,7 @@ def evaluate(
     max_depth: float = MAX_DEPTH,
     progress: bool = False,
     meta: Mapping[str, Any] | None = None,
+    per_image: bool = False,
 ) -> dict[str, Any]:
     """Evaluate ``predictor`` on ``data`` (module docstring for the rows).
 
@@ -102,12 +127,13 @@ def evaluate(
         max_depth: GT beyond this is invalid (metres; paper: 120).
         progress: tqdm bar over the images.
         meta: extra entries for ``result["meta"]`` (e.g. the command line).
+        per_image: add ``result["per_image"]``, the per-image records (module docstring).
 
     Returns:
         ``{"entire": {abs_rel, sq_rel, rmse, rmse_log, a1, a2, a3}, "non_reflective": ...,
         "water": ..., "segmentation": {avg_precision, precision, recall, fpr, fnr},
         ["metric_scale": ...], ["oracle_gt_mask": {region: ...}],
-        ["oracle_gt_plane": {region: ...}], "meta": {...}}``.
+        ["oracle_gt_plane": {region: ...}], ["per_image": [...]], "meta": {...}}``.
     """
     from reflectdepth.data.dataset import WaterSceneDataset
 
@@ -125,6 +151,7 @@ def evaluate(
     metric = DepthMetricAccumulator(median_scaling=False, max_depth=max_depth)
     oracle_mask = _RegionRows(max_depth) if gt_mask else None
     oracle_plane = _RegionRows(max_depth) if gt_plane else None
+    records: list[dict[str, Any]] = []
     n_images = n_heights = n_planes = 0
     for index in indices:
         sample = dataset[index]
@@ -139,20 +166,24 @@ def evaluate(
             image, K=K, camera_height=height if known_height else None, **refine
         )
         depth = _depth_tensor(pred, gt)
-        rows.update(depth, gt, water)
+        scored = [("predicted", pred, rows.update(depth, gt, water))]
         seg.update(torch.from_numpy(pred.water_prob)[None, None].float(), water.float())
         if known_height:
-            metric.update(depth, gt)
+            scored.append(("metric_scale", pred, {"entire": metric.update(depth, gt)}))
             n_heights += 1
         if oracle_mask is not None:
             mask = sample["mask"][0].numpy() > 0.5
             oracle = predictor.predict(image, K=K, mask=mask, **refine)
-            oracle_mask.update(_depth_tensor(oracle, gt), gt, water)
+            regions = oracle_mask.update(_depth_tensor(oracle, gt), gt, water)
+            scored.append(("oracle_gt_mask", oracle, regions))
         if oracle_plane is not None and bool(sample["has_plane"]):
             normal = sample["plane_normal"].double().numpy()
             oracle = predictor.predict(image, K=K, plane_normal=normal, **refine)
-            oracle_plane.update(_depth_tensor(oracle, gt), gt, water)
+            regions = oracle_plane.update(_depth_tensor(oracle, gt), gt, water)
+            scored.append(("oracle_gt_plane", oracle, regions))
             n_planes += 1
+        if per_image:
+            records += [_record(sample, kind, p, regions, seg) for kind, p, regions in scored]
         n_images += 1
 
     result: dict[str, Any] = rows.compute()
@@ -169,6 +200,8 @@ def evaluate(
             raise UserError(f"--gt-plane: no image of {data} has a plane in cameras.json")
         result["oracle_gt_plane"] = oracle_plane.compute()
         counts["oracle_gt_plane"] = oracle_plane.counts()
+    if per_image:
+        result["per_image"] = records
     result["meta"] = {
         "data": str(data),
         "split": split,
@@ -182,6 +215,33 @@ def evaluate(
         **dict(meta or {}),
     }
     return result
+
+
+def _record(
+    sample: Mapping[str, Any],
+    kind: str,
+    pred: Prediction,
+    regions: Mapping[str, Mapping[str, torch.Tensor]],
+    seg: SegmentationAccumulator,
+) -> dict[str, Any]:
+    """One per-image record (:data:`PER_IMAGE_COLUMNS`) of the row ``kind``: ``regions`` are
+    the per-image metrics the row's accumulators just took (batch of one), NaN for what the
+    row or the prediction does not have."""
+    record: dict[str, Any] = dict.fromkeys(PER_IMAGE_COLUMNS, math.nan)
+    record.update(name=sample["name"], row=kind)
+    for region, values in regions.items():
+        for key in DEPTH_METRIC_KEYS:
+            record[f"{region}_{key}"] = float(values[key][0])
+    if pred.mask_source == "predicted":
+        prob = torch.from_numpy(pred.water_prob)[None, None].float()
+        scores = segmentation_metrics(prob, sample["mask"][None], threshold=seg.threshold)
+        record.update({f"seg_{key}": value for key, value in scores.items()})
+    if bool(sample["has_plane"]) and pred.plane_source != "given":
+        from reflectdepth.reflection_plane import normal_angle_deg
+
+        gt_normal = sample["plane_normal"].double().numpy()
+        record["plane_normal_error_deg"] = normal_angle_deg(np.asarray(pred.normal), gt_normal)
+    return record
 
 
 def image_to_uint8(image: torch.Tensor) -> np.ndarray:
@@ -396,3 +456,22 @@ def write_results(path: PathLike, result: Mapping[str, Any]) -> Path:
     if path.parent and not path.parent.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
     return io.write_json(path, result)
+
+
+def write_per_image_csv(path: PathLike, records: Sequence[Mapping[str, Any]]) -> Path:
+    """Write ``result["per_image"]`` as CSV (atomically): a header of
+    :data:`PER_IMAGE_COLUMNS`, then one line per record; NaN as an empty cell."""
+    from reflectdepth import io
+
+    path = Path(path)
+    if path.parent and not path.parent.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+
+    def cell(value: Any) -> Any:
+        return "" if isinstance(value, float) and not math.isfinite(value) else value
+
+    with io.atomic_path(path) as tmp, open(tmp, "w", newline="", encoding="utf-8") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(PER_IMAGE_COLUMNS)
+        writer.writerows([cell(r[c]) for c in PER_IMAGE_COLUMNS] for r in records)
+    return path

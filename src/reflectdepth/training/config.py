@@ -111,6 +111,73 @@ class CommonConfig:
             raise UserError(f"config lr={self.lr}: must be > 0")
         if self.max_epochs < 1 and self.max_steps < 1:
             raise UserError("config: one of max_epochs or max_steps must be positive")
+        self._validate_trainer()
+
+    def _validate_trainer(self) -> None:
+        """The trainer keys' combinations Lightning rejects (at ``Trainer(...)`` or, knowable
+        from the config alone, at ``fit``), as one-line errors that say what to set."""
+        if self.max_steps < -1:
+            raise UserError(f"config max_steps={self.max_steps}: set -1 (no limit) or >= 0")
+        if self.num_sanity_val_steps < -1:
+            raise UserError(
+                f"config num_sanity_val_steps={self.num_sanity_val_steps}: set -1 (all), 0 "
+                "(none) or a number of batches"
+            )
+        if self.checkpoint_every_n_steps < 0:
+            raise UserError(
+                f"config checkpoint_every_n_steps={self.checkpoint_every_n_steps}: set 0 "
+                "(epoch ends only) or a number of steps"
+            )
+        every = self.check_val_every_n_epoch
+        if every is not None and every < 1:
+            # Lightning takes 0 and divides by it at the first epoch end.
+            raise UserError(
+                f"config check_val_every_n_epoch={every}: set an int >= 1, or null to "
+                "validate every val_check_interval training batches"
+            )
+        for key in ("val_check_interval", "limit_train_batches", "limit_val_batches"):
+            _check_batches(key, getattr(self, key))
+        interval = _batches(self.val_check_interval)
+        if interval == 0 and isinstance(interval, int):
+            raise UserError(
+                "config val_check_interval=0: set a number of batches >= 1 or a fraction of "
+                "an epoch in (0.0, 1.0]"
+            )
+        if every is None and isinstance(self.val_check_interval, float):
+            raise UserError(
+                f"config val_check_interval={self.val_check_interval} with "
+                "check_val_every_n_epoch=null: set val_check_interval to a number of training "
+                "batches (an int, e.g. 500) or check_val_every_n_epoch to an int (e.g. 1)"
+            )
+        train_batches = _batches(self.limit_train_batches)
+        if (
+            every is not None
+            and isinstance(interval, int)
+            and isinstance(train_batches, int)
+            and 0 < train_batches < interval
+            and _batches(self.limit_val_batches) > 0
+        ):
+            raise UserError(
+                f"config val_check_interval={interval} > limit_train_batches={train_batches} "
+                f"(batches per epoch) with check_val_every_n_epoch={every}: lower "
+                "val_check_interval, or set check_val_every_n_epoch=null to count batches "
+                "across epochs"
+            )
+
+
+def _batches(value: int | float) -> int | float:
+    """A batch limit as Lightning reads it: a float > 1 with no fraction is a count (an int)."""
+    if isinstance(value, float) and value > 1 and value.is_integer():
+        return int(value)
+    return value
+
+
+def _check_batches(key: str, value: int | float) -> None:
+    """Lightning's rule for ``val_check_interval`` and ``limit_*_batches``."""
+    if not (0 <= value <= 1 or isinstance(_batches(value), int) and value > 1):
+        raise UserError(
+            f"config {key}={value}: set a fraction in [0.0, 1.0] or a number of batches (int)"
+        )
 
 
 @dataclasses.dataclass
@@ -227,7 +294,63 @@ class DepthConfig(CommonConfig):
             raise UserError("config mask_source=predicted needs seg_weights=PATH (seg.safetensors)")
 
 
-CONFIGS: dict[str, type[CommonConfig]] = {"segmentation": SegConfig, "depth": DepthConfig}
+@dataclasses.dataclass
+class AdaptConfig(CommonConfig):
+    """``reflectdepth adapt``: self-supervised adaptation of a trained model to unlabeled
+    photos (:mod:`reflectdepth.training.adapt`). The depth network learns from each photo's
+    reflection stereo depth (its shape and level) while a distillation term keeps the initial
+    model's shape where the reflection shows nothing. Network keys (``width``...) come from
+    the initial model; ``size`` ``None`` = the initial model's input size."""
+
+    init_weights: str | None = None  # the model to adapt; None = the shipped default
+    stereo: bool = True  # reflection stereo depth of the dry pixels as sparse targets
+    stereo_weight: float = 1.0
+    stereo_level_weight: float = 0.15  # pull of the stereo's level (camera heights) vs shape
+    stereo_uniqueness: int = 20  # SGBM uniqueness ratio (chosen on synthetic scenes)
+    stereo_max_depth: float = 50.0  # camera heights; farther matches are dropped
+    prior_weight: float = 1.0  # keep the initial model's shape (scale-free log L1)
+    smoothness: float = 1e-3
+    min_water_fraction: float = 0.01  # photos with less predicted water are skipped
+    max_minutes: float = 25.0  # wall-clock budget of the whole command (prepare + train)
+    predict_level: str = "network"  # the bundle's default --level at prediction
+    # CommonConfig defaults for this job
+    batch_size: int = 4
+    lr: float = 3e-5
+    max_epochs: int = 1000
+    max_steps: int = 1500
+    hflip: float = 0.5
+    photometric_aug: float = 0.5
+    checkpoint_every_n_steps: int = 100
+    log_every_n_steps: int = 10
+    num_sanity_val_steps: int = 0
+    limit_val_batches: int | float = 0
+    tensorboard: bool = False
+
+    def validate(self) -> None:
+        super().validate()
+        for key in ("stereo_weight", "stereo_level_weight", "prior_weight", "smoothness"):
+            if not getattr(self, key) >= 0:
+                raise UserError(f"config {key}={getattr(self, key)}: must be >= 0")
+        if not self.max_minutes > 0:
+            raise UserError(f"config max_minutes={self.max_minutes}: must be > 0")
+        if not 0.0 <= self.min_water_fraction < 1.0:
+            raise UserError(
+                f"config min_water_fraction={self.min_water_fraction}: must be in [0, 1)"
+            )
+        if not self.stereo_max_depth > 1:
+            raise UserError(f"config stereo_max_depth={self.stereo_max_depth}: must be > 1")
+        if self.predict_level not in CHOICES["depth_level"]:
+            raise UserError(
+                f"config predict_level={self.predict_level!r}: expected one of "
+                f"{CHOICES['depth_level']}"
+            )
+
+
+CONFIGS: dict[str, type[CommonConfig]] = {
+    "segmentation": SegConfig,
+    "depth": DepthConfig,
+    "adapt": AdaptConfig,
+}
 
 
 def config_keys(kind: str) -> list[str]:

@@ -54,8 +54,9 @@ Overrides = Mapping[str, Any] | Iterable[str] | None
 
 class LastCheckpoint(Callback):
     """Keep ``path`` (``last.ckpt``) current: every ``every_n_steps`` optimisation steps, at
-    each epoch end and when training ends. Written to a temporary file and renamed, so a run
-    killed mid-write still leaves the previous ``last.ckpt`` intact."""
+    each epoch end, when training ends and when it is interrupted (Ctrl-C). Written to a
+    temporary file and renamed, so a run killed mid-write still leaves the previous
+    ``last.ckpt`` intact."""
 
     def __init__(self, path: Path, every_n_steps: int = 0) -> None:
         self.path, self.every_n_steps = Path(path), every_n_steps
@@ -80,6 +81,12 @@ class LastCheckpoint(Callback):
 
     def on_train_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         self._save(trainer)
+
+    def on_exception(
+        self, trainer: pl.Trainer, pl_module: pl.LightningModule, exception: BaseException
+    ) -> None:
+        if isinstance(exception, KeyboardInterrupt):  # Ctrl-C: keep the steps done so far
+            self._save(trainer)
 
 
 def resolve_precision(cfg: CommonConfig) -> str:

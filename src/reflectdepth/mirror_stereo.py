@@ -1,0 +1,167 @@
+"""Dense depth of the dry pixels from the reflection: classical stereo between a photo and
+its mirror image, rectified with the water plane.
+
+The flipped photo is a pinhole image taken by the virtual camera ``X_v = R_v·X + t_v``
+(``R_v = F(I − 2nnᵀ)``, ``t_v = 2d·F·n``, DESIGN.md §2), whose centre ``2d·n`` lies on the
+water normal through the real one. Rotating both cameras to a common frame whose y axis is
+``n`` (the rectifying rotation ``R_rect``; the virtual camera's is ``R_rect·R_vᵀ``) makes the
+pair a *vertical* stereo rig with baseline ``2d``: a scene point at rectified depth ``z_r``
+appears ``disparity = 2d·fy / z_r`` rows lower in the rectified real view than in the
+rectified virtual one. OpenCV's semi-global matcher (which searches along rows) runs on the
+transposed pair; a match counts only where its real pixel is dry, its virtual pixel shows
+water, and the left-right check agrees. Depth is z-depth of the photo's own camera, in the
+units of ``d`` (camera heights for ``d = 1``); ``0`` where there is no trusted match.
+
+No labels and no network: the photo, its water mask, ``K`` and a plane normal (e.g. from
+:func:`reflectdepth.reflection_plane.estimate_plane_normal`). Where the reflection shows a
+dry pixel, this is the most direct depth evidence the photo holds; it is what
+``reflectdepth adapt`` distils into the depth network.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import cv2
+import numpy as np
+
+__all__ = ["StereoDepth", "mirror_stereo_depth", "rectifying_rotation"]
+
+
+@dataclasses.dataclass
+class StereoDepth:
+    """Result of :func:`mirror_stereo_depth`.
+
+    Attributes:
+        depth: ``float32 (H, W)`` z-depth in units of the plane distance; 0 = no match.
+        coverage: fraction of the dry pixels with a depth.
+    """
+
+    depth: np.ndarray
+    coverage: float
+
+
+def rectifying_rotation(normal: np.ndarray) -> np.ndarray:
+    """``(3, 3)`` rotation whose rows are the rectified axes in camera coordinates.
+
+    y' = ``normal`` (camera → water), z' = the optical axis made orthogonal to it, x' = y' × z'
+    (right-handed). ``X_rect = R_rect @ X``.
+    """
+    y = np.asarray(normal, np.float64)
+    y = y / np.linalg.norm(y)
+    z = np.array([0.0, 0.0, 1.0]) - y[2] * y
+    z = z / np.linalg.norm(z)
+    return np.stack([np.cross(y, z), y, z])
+
+
+def _remap_maps(K: np.ndarray, rotation: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Source pixel ``(H, W, 2)`` float32 of each rectified pixel, for the camera whose
+    rectified frame is ``rotation @ camera frame`` (same ``K``)."""
+    v, u = np.mgrid[0:height, 0:width].astype(np.float64)
+    pix = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(K).T  # rectified rays
+    src = pix @ rotation @ K.T  # K · rotationᵀ · ray, row-vector form
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = src[..., :2] / src[..., 2:3]
+    uv[~(src[..., 2] > 0)] = -1e6
+    return uv.astype(np.float32)
+
+
+def mirror_stereo_depth(
+    image: np.ndarray,
+    mask: np.ndarray,
+    K: np.ndarray,
+    normal: np.ndarray,
+    *,
+    distance: float = 1.0,
+    block_size: int = 5,
+    max_depth: float = 50.0,
+    uniqueness: int = 10,
+) -> StereoDepth:
+    """Depth of the dry pixels of one photo from its reflection (module docstring).
+
+    Args:
+        image: ``uint8 (H, W, 3)`` RGB (or ``(H, W)`` gray).
+        mask: ``bool (H, W)`` water.
+        K: ``(3, 3)`` intrinsics, pixels (DESIGN.md §2 conventions).
+        normal: ``(3,)`` unit plane normal, camera → water.
+        distance: the plane distance ``d`` (depth comes out in its units).
+        block_size: SGBM matching window (odd, pixels).
+        max_depth: matches farther than this many plane distances (small disparities, where
+            sky and far background match whatever their depth) are dropped.
+        uniqueness: SGBM's uniqueness ratio (percent margin of the best cost).
+
+    Returns:
+        :class:`StereoDepth` with the photo's z-depth per pixel (0 = none).
+    """
+    gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+    mask = np.asarray(mask, bool)
+    height, width = gray.shape
+    K = np.asarray(K, np.float64)
+    n = np.asarray(normal, np.float64)
+    n = n / np.linalg.norm(n)
+    dry = ~mask
+    empty = StereoDepth(np.zeros((height, width), np.float32), 0.0)
+    if not mask.any() or not dry.any():
+        return empty
+    r_rect = rectifying_rotation(n)
+    F = np.diag([1.0, -1.0, 1.0])
+    r_virtual = F @ (np.eye(3) - 2.0 * np.outer(n, n))
+    # the flipped photo is the virtual camera's image; sample it through the unflip
+    flip_rows = 2.0 * K[1, 2]
+    real_map = _remap_maps(K, r_rect, height, width)
+    virt_map = _remap_maps(K, r_rect @ r_virtual.T, height, width)
+    virt_map[..., 1] = np.where(virt_map[..., 1] > -1e5, flip_rows - virt_map[..., 1], -1e6)
+    clahe = cv2.createCLAHE(clipLimit=3.0, tileGridSize=(4, 4))
+    eq = clahe.apply(gray)
+
+    def rectify(img: np.ndarray, maps: np.ndarray, interp: int) -> np.ndarray:
+        return cv2.remap(img, maps[..., 0], maps[..., 1], interp, borderValue=0)
+
+    real = rectify(np.where(dry, eq, 0).astype(np.uint8), real_map, cv2.INTER_LINEAR)
+    real_dry = rectify(dry.astype(np.uint8), real_map, cv2.INTER_NEAREST) > 0
+    virt_water = rectify(mask.astype(np.uint8), virt_map, cv2.INTER_NEAREST) > 0
+    # the reflection is dim: equalise it on its own so both views span the same range
+    water_eq = clahe.apply(np.where(mask, gray, 0).astype(np.uint8))
+    virt = rectify(np.where(mask, water_eq, 0).astype(np.uint8), virt_map, cv2.INTER_LINEAR)
+
+    fy = K[1, 1]
+    num_disp = int(np.ceil(height / 16.0)) * 16
+    min_disp = 2.0 * fy / max_depth
+    pad = num_disp  # SGBM leaves its left border (the top rows here) unmatched
+    left = cv2.copyMakeBorder(np.ascontiguousarray(real.T), 0, 0, pad, 0, cv2.BORDER_CONSTANT)
+    right = cv2.copyMakeBorder(np.ascontiguousarray(virt.T), 0, 0, pad, 0, cv2.BORDER_CONSTANT)
+    sgbm = cv2.StereoSGBM_create(
+        minDisparity=0,
+        numDisparities=num_disp,
+        blockSize=block_size,
+        P1=8 * block_size**2,
+        P2=32 * block_size**2,
+        disp12MaxDiff=1,
+        uniquenessRatio=uniqueness,
+        speckleWindowSize=100,
+        speckleRange=2,
+        mode=cv2.STEREO_SGBM_MODE_HH,
+    )
+    disp = sgbm.compute(left, right).astype(np.float32)[:, pad:].T / 16.0  # (H, W) rectified
+    rows = np.arange(height, dtype=np.float32)[:, None] - disp
+    cols = np.broadcast_to(np.arange(width, dtype=np.float32)[None, :], disp.shape)
+    hit = cv2.remap(
+        virt_water.astype(np.uint8), cols.astype(np.float32), rows.astype(np.float32),
+        cv2.INTER_NEAREST, borderValue=0,
+    ) > 0  # fmt: skip
+    good = (disp >= max(min_disp, 1.0)) & real_dry & hit
+    z_rect = np.where(good, 2.0 * distance * fy / np.maximum(disp, 1e-6), 0.0).astype(np.float32)
+    # back to the photo's pixels: sample the rectified depth (nearest: no blending across
+    # holes), then rectified depth -> z-depth along the photo's own ray
+    back = _remap_maps(K, r_rect.T, height, width)  # rectified pixel of each photo pixel
+    z_photo_rect = cv2.remap(z_rect, back[..., 0], back[..., 1], cv2.INTER_NEAREST, borderValue=0)
+    v, u = np.mgrid[0:height, 0:width].astype(np.float64)
+    rays = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(K).T  # z = 1
+    ray_rect_z = rays @ r_rect[2]
+    depth = np.where(
+        (z_photo_rect > 0) & dry & (ray_rect_z > 0),
+        z_photo_rect / np.maximum(ray_rect_z, 1e-9),
+        0.0,
+    ).astype(np.float32)
+    depth[depth > max_depth * distance] = 0.0
+    return StereoDepth(depth, float((depth > 0).sum() / dry.sum()))

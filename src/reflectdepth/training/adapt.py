@@ -1,0 +1,373 @@
+"""Self-supervised adaptation of a trained model to a folder of unlabeled photos.
+
+``reflectdepth adapt PHOTOS --out RUN`` (DESIGN.md §7). The initial model (the shipped
+default or ``--init``) is the prior; each photo's reflection adapts it:
+
+1. :func:`~reflectdepth.training.adapt_data.prepare_photos` runs the initial model once per
+   photo: its water mask, its depth (the prior), the water plane from the reflection's
+   epipole, and the reflection's *stereo depth* of the dry pixels it shows
+   (:mod:`reflectdepth.mirror_stereo`) — no labels;
+2. :class:`AdaptSystem` fine-tunes the depth network with, per image (dry pixels ``P``),
+
+       L = w_s · L_stereo + w_p · L_prior + w_e · smoothness,
+       L_stereo = mean_P∩S |g − med g| + w_l · |med g|,   g = ln D − ln D_stereo,
+       L_prior  = mean_P |h − med h|,                      h = ln D − ln D_prior,
+
+   a robust (L1, median-centred) log loss: the stereo depth gives the shape where it matched
+   and, weakly, the level in camera heights; the prior keeps the initial shape elsewhere
+   (scale-free). Stereo mismatches and the prior's errors cost linearly, not quadratically;
+3. the result is one bundle ``RUN/model.safetensors`` + ``model.json``: the adapted depth
+   network with the initial segmentation and pose networks, predicting by default with the
+   plane from the reflection.
+
+The run folder::
+
+    RUN/config.yaml               the resolved AdaptConfig
+    RUN/prepared.safetensors/.json the prepared photos (reused by --resume)
+    RUN/last.ckpt                 latest state (every checkpoint_every_n_steps and at the end)
+    RUN/csv/version_N/metrics.csv the loss terms per logged step
+    RUN/summary.json              photos used / skipped (and why), loss before / after
+    RUN/model.safetensors + .json the bundle for predict / evaluate / serve --weights
+"""
+
+from __future__ import annotations
+
+import datetime
+import logging
+import os
+import time
+from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import lightning.pytorch as pl
+import torch
+from lightning.pytorch.callbacks import Callback
+
+from reflectdepth import io
+from reflectdepth.data.augment import photometric_augment
+from reflectdepth.errors import UserError
+from reflectdepth.losses import edge_aware_smoothness
+from reflectdepth.training.adapt_data import PreparedPhotos, find_photos, prepare_photos
+from reflectdepth.training.config import AdaptConfig, config_to_dict, load_config, write_config
+from reflectdepth.training.run import LastCheckpoint, build_loggers, resolve_precision
+
+log = logging.getLogger(__name__)
+
+PREPARED_NAME = "prepared.safetensors"
+
+
+def median_log_l1(
+    pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor, level_weight: float = 0.0
+) -> torch.Tensor:
+    """Robust log-depth loss, per image then averaged over images with valid pixels -> scalar.
+
+    ``g = ln pred − ln target`` on ``valid`` (B, 1, H, W) pixels; per image
+    ``mean |g − median g| + level_weight · |median g|``: the first term compares shapes (it
+    does not depend on a common scale), the second pulls the level. 0 (attached to the graph)
+    when no image has a valid pixel.
+    """
+    losses = []
+    for i in range(pred.shape[0]):
+        sel = valid[i].bool()
+        if not bool(sel.any()):
+            continue
+        g = pred[i][sel].clamp_min(1e-6).log() - target[i][sel].clamp_min(1e-6).log()
+        med = g.detach().median()
+        term = (g - med).abs().mean()
+        if level_weight > 0:
+            term = term + level_weight * (g.median()).abs()
+        losses.append(term)
+    return torch.stack(losses).mean() if losses else (pred * 0.0).sum()
+
+
+class PreparedDataset(torch.utils.data.Dataset):
+    """Samples of :class:`PreparedPhotos`: ``image`` float (3, H, W) in [0, 1], ``image_aug``
+    (the networks' input), ``K`` (3, 3), ``mask``/``prior``/``stereo`` (1, H, W), with a
+    random left-right flip (``K``'s principal point flipped with it) when ``hflip > 0``."""
+
+    def __init__(self, prepared: PreparedPhotos, hflip: float = 0.0, photometric: float = 0.0):
+        self.t = prepared.tensors
+        self.hflip, self.photometric = float(hflip), float(photometric)
+
+    def __len__(self) -> int:
+        return int(self.t["image"].shape[0])
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        image = self.t["image"][index].float() / 255.0
+        sample = {
+            "image": image,
+            "K": self.t["K"][index].clone(),
+            "mask": self.t["mask"][index].float(),
+            "prior": self.t["prior"][index].float(),
+            "stereo": self.t["stereo"][index].float(),
+        }
+        if self.hflip > 0 and float(torch.rand(())) < self.hflip:
+            width = image.shape[-1]
+            for key in ("image", "mask", "prior", "stereo"):
+                sample[key] = sample[key].flip(-1)
+            sample["K"][0, 2] = (width - 1) - sample["K"][0, 2]
+        augment = self.photometric > 0 and float(torch.rand(())) < self.photometric
+        sample["image_aug"] = photometric_augment(sample["image"]) if augment else sample["image"]
+        return sample
+
+
+class AdaptSystem(pl.LightningModule):
+    """Fine-tunes ``depth_net`` on prepared photos with the loss of the module docstring.
+
+    Logged every step: ``train/loss``, ``train/stereo``, ``train/prior``, ``train/smoothness``.
+    """
+
+    def __init__(self, config: AdaptConfig | Mapping[str, Any], depth_net: torch.nn.Module):
+        super().__init__()
+        if not isinstance(config, AdaptConfig):
+            config = load_config("adapt", overrides=dict(config))
+        self.cfg = config
+        self.save_hyperparameters({"config": config_to_dict(config)})
+        self.depth_net = depth_net
+
+    def terms(self, batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """The loss and its terms (scalars) of one batch."""
+        cfg = self.cfg
+        mask = batch["mask"]
+        out = self.depth_net(batch.get("image_aug", batch["image"]), mask)
+        depth = out.depth.float()
+        dry = mask < 0.5
+        stereo = median_log_l1(
+            depth, batch["stereo"], dry & (batch["stereo"] > 0), cfg.stereo_level_weight
+        )
+        prior = median_log_l1(depth, batch["prior"], dry & (batch["prior"] > 0))
+        smooth = edge_aware_smoothness(out.disp.float(), batch["image"].float())
+        loss = cfg.stereo_weight * stereo + cfg.prior_weight * prior + cfg.smoothness * smooth
+        return {"loss": loss, "stereo": stereo, "prior": prior, "smoothness": smooth}
+
+    def training_step(self, batch: Mapping[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
+        terms = self.terms(batch)
+        if not bool(torch.isfinite(terms["loss"])):
+            raise FloatingPointError(
+                f"adaptation loss is not finite at step {self.global_step}; lower lr "
+                f"(now {self.cfg.lr})"
+            )
+        self.log_dict(
+            {f"train/{k}": v.detach() for k, v in terms.items()},
+            on_step=True,
+            on_epoch=False,
+            prog_bar=False,
+            batch_size=len(batch["image"]),
+        )
+        return terms["loss"]
+
+    def configure_optimizers(self) -> Any:
+        return torch.optim.Adam(
+            self.depth_net.parameters(), lr=self.cfg.lr, weight_decay=self.cfg.weight_decay
+        )
+
+
+class StepProgress(Callback):
+    """One tqdm bar over all optimisation steps (with its ETA), resumed runs included."""
+
+    def __init__(self, total: int) -> None:
+        self.total, self.bar = total, None
+
+    def on_train_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=self.total, initial=trainer.global_step, desc="adapt", unit="step")
+
+    def on_train_batch_end(self, trainer: pl.Trainer, pl_module, outputs, *args: Any) -> None:
+        if self.bar is not None:
+            self.bar.update(trainer.global_step - self.bar.n)
+            loss = outputs["loss"] if isinstance(outputs, Mapping) else outputs
+            self.bar.set_postfix(loss=f"{float(loss):.4f}")
+
+    def on_train_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+@torch.no_grad()
+def mean_loss(system: AdaptSystem, prepared: PreparedPhotos, batch_size: int = 8) -> dict:
+    """The loss terms over all prepared photos (no augmentation, eval mode) -> floats."""
+    was_training = system.training
+    system.eval()
+    data = PreparedDataset(prepared)
+    sums: dict[str, float] = {}
+    for start in range(0, len(data), batch_size):
+        items = [data[i] for i in range(start, min(start + batch_size, len(data)))]
+        batch = {k: torch.stack([it[k] for it in items]).to(system.device) for k in items[0]}
+        for k, v in system.terms(batch).items():
+            sums[k] = sums.get(k, 0.0) + float(v) * len(items)
+    system.train(was_training)
+    return {k: v / max(len(data), 1) for k, v in sums.items()}
+
+
+def _bundle_train_config(init_config: Mapping[str, Any], cfg: AdaptConfig) -> dict[str, Any]:
+    """The bundle's ``train_config`` (a depth config: refinement and the Predictor read it):
+    the initial model's, made self-supervised through the reflection's plane (the plane
+    adaptation trained with), with ``predict_level`` as the depth level."""
+    train = dict(init_config.get("train_config") or {})
+    train.update(supervision="self", pose_supervision="self", pose_source="reflection")
+    train["depth_level"] = cfg.predict_level
+    return train
+
+
+def adapt(
+    photos_dir: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    *,
+    init: str | os.PathLike | None = None,
+    config: str | os.PathLike | None = None,
+    overrides: Mapping[str, Any] | Iterable[str] | None = None,
+    resume: bool = False,
+    fov: float | None = None,
+    intrinsics: Any = None,
+    progress: bool = True,
+    callbacks: Iterable[Callback] = (),
+    on_skip: Callable[[str, str], None] | None = None,
+) -> dict[str, Any]:
+    """Adapt a model to the photos of ``photos_dir``; writes the run folder ``out_dir``
+    (module docstring) and returns its summary.
+
+    ``init`` overrides the config's ``init_weights``; ``overrides`` are AdaptConfig keys
+    (``["key=value", ...]`` or a dict); ``resume`` continues ``out_dir/last.ckpt`` with the
+    run's own config and prepared photos. ``fov`` / ``intrinsics`` (an
+    :class:`~reflectdepth.pipeline.IntrinsicsSpec`) give ``K`` for photos without one in
+    ``cameras.json``. ``on_skip(name, reason)`` is called for every photo left out.
+    """
+    from reflectdepth.pipeline import Predictor, default_weights_path
+    from reflectdepth.training.export import export_networks, load_networks
+
+    started = time.monotonic()
+    out_dir = Path(out_dir)
+    last = out_dir / "last.ckpt"
+    overrides = dict(_overrides(overrides))
+    if init is not None:
+        overrides["init_weights"] = str(init)
+    if resume:
+        if not last.is_file():
+            raise UserError(f"--resume: {last} not found (nothing to resume in {out_dir})")
+        if config is None:
+            config = out_dir / "config.yaml"
+    elif last.exists():
+        raise UserError(
+            f"{out_dir} already holds a run ({last.name}); pass --resume to continue it or "
+            "choose another --out"
+        )
+    cfg = load_config("adapt", config, overrides)
+    init_path = Path(cfg.init_weights) if cfg.init_weights else default_weights_path()
+    nets, init_config = load_networks(init_path)
+    missing = [n for n in ("segmentation", "depth", "pose") if n not in nets]
+    if missing:
+        raise UserError(
+            f"--init {init_path}: holds no {', '.join(missing)} network (adapt needs one bundle "
+            "with segmentation, depth and pose, like the shipped model)"
+        )
+    size = tuple(cfg.size) if cfg.size else tuple(init_config.get("input_size") or ())
+    if len(size) != 2:
+        raise UserError(f"--init {init_path}: no input_size; set size=WxH")
+    network_size = (int(size[0]), int(size[1]))
+    photos = find_photos(photos_dir, fov, intrinsics)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_config(cfg, out_dir / "config.yaml")
+    prepared_path = out_dir / PREPARED_NAME
+    if prepared_path.is_file() and prepared_path.with_suffix(".json").is_file():
+        prepared = PreparedPhotos.load(prepared_path)
+        for name, reason in prepared.skipped:
+            if on_skip is not None:
+                on_skip(name, reason)
+    else:
+        predictor = Predictor.from_weights(init_path, plane="reflection", level="network")
+        prepared = prepare_photos(
+            photos, predictor, network_size, fov=fov, intrinsics=intrinsics,
+            stereo=cfg.stereo,
+            stereo_options={"uniqueness": cfg.stereo_uniqueness,
+                            "max_depth": cfg.stereo_max_depth},
+            min_water_fraction=cfg.min_water_fraction, progress=progress, on_skip=on_skip,
+        )  # fmt: skip
+        if len(prepared) == 0:
+            reasons = "; ".join(f"{n}: {r}" for n, r in prepared.skipped[:3])
+            raise UserError(f"{photos_dir}: no usable photo among {len(photos)} ({reasons})")
+        prepared.save(prepared_path)
+    pl.seed_everything(cfg.seed, workers=True, verbose=False)
+    system = AdaptSystem(cfg, nets["depth"].train())
+    loss_before = mean_loss(system, prepared)
+    budget_s = cfg.max_minutes * 60.0 - (time.monotonic() - started)
+    if budget_s <= 0:
+        raise UserError(f"max_minutes={cfg.max_minutes}: no time left to train after preparing")
+    extra_callbacks = [StepProgress(cfg.max_steps)] if progress else []
+    trainer = pl.Trainer(
+        accelerator=cfg.accelerator,
+        devices=1,
+        precision=resolve_precision(cfg),
+        max_epochs=cfg.max_epochs,
+        max_steps=cfg.max_steps,
+        max_time=datetime.timedelta(seconds=budget_s),
+        default_root_dir=str(out_dir),
+        logger=build_loggers(cfg, out_dir),
+        callbacks=[
+            LastCheckpoint(last, cfg.checkpoint_every_n_steps),
+            *extra_callbacks,
+            *callbacks,
+        ],
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        enable_checkpointing=False,  # last.ckpt is LastCheckpoint's; no validation to rank by
+        log_every_n_steps=cfg.log_every_n_steps,
+        limit_val_batches=0,
+        num_sanity_val_steps=0,
+        deterministic=cfg.deterministic,
+    )
+    loader = torch.utils.data.DataLoader(
+        PreparedDataset(prepared, cfg.hflip, cfg.photometric_aug),
+        batch_size=cfg.batch_size,
+        shuffle=True,
+        drop_last=len(prepared) > cfg.batch_size,
+        num_workers=cfg.num_workers,
+    )
+    try:
+        trainer.fit(system, train_dataloaders=loader, ckpt_path=str(last) if resume else None)
+    except SystemExit:  # Lightning's answer to Ctrl-C, after last.ckpt is saved
+        if trainer.interrupted:
+            raise KeyboardInterrupt from None
+        raise
+    loss_after = mean_loss(system, prepared)
+    stereo_photos = sum(1 for i in prepared.info if i["stereo_coverage"] > 0)
+    summary = {
+        "photos": len(photos),
+        "used": len(prepared),
+        "with_stereo_depth": stereo_photos,
+        "mean_stereo_coverage": sum(i["stereo_coverage"] for i in prepared.info)
+        / max(len(prepared), 1),
+        "skipped": [{"photo": n, "reason": r} for n, r in prepared.skipped],
+        "steps": int(trainer.global_step),
+        "stopped_by": "max_steps" if trainer.global_step >= cfg.max_steps else "max_minutes",
+        "loss_before": loss_before,
+        "loss_after": loss_after,
+        "init": str(init_path),
+        "minutes": (time.monotonic() - started) / 60.0,
+    }
+    networks = {
+        "segmentation": nets["segmentation"],
+        "depth": system.depth_net.eval(),
+        "pose": nets["pose"],
+    }
+    extra = {
+        "kind": "depth",
+        "input_size": list(network_size),
+        "checkpoint": last.name,
+        "train_config": _bundle_train_config(init_config, cfg),
+        "adapt": {"config": config_to_dict(cfg), "summary": summary},
+        "sources": [str(init_path)],
+    }
+    export_networks(out_dir / "model", networks, extra)
+    io.write_json(out_dir / "summary.json", summary)
+    return summary
+
+
+def _overrides(overrides: Mapping[str, Any] | Iterable[str] | None) -> dict[str, Any]:
+    from reflectdepth.training.config import parse_overrides
+
+    return parse_overrides(overrides)
+
+
+__all__ = ["AdaptSystem", "PreparedDataset", "adapt", "median_log_l1"]

@@ -1,0 +1,203 @@
+"""reflectdepth adapt: mirror stereo from first principles, the loss, the command end to end."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from reflectdepth import cli, io
+from reflectdepth.data.synth.generate import render_scene
+from reflectdepth.errors import UserError
+from reflectdepth.mirror_stereo import mirror_stereo_depth, rectifying_rotation
+from reflectdepth.pipeline import Predictor, default_weights_path, intrinsics_from_exif
+from reflectdepth.training.adapt import adapt, median_log_l1
+from reflectdepth.training.adapt_data import PreparedPhotos
+
+SHIPPED = default_weights_path()
+
+
+# ----------------------------------------------------------------------------- mirror stereo
+
+
+@pytest.mark.parametrize("normal", [[0.0, 1.0, 0.0], [0.05, 0.97, -0.23]])
+def test_rectifying_rotation_is_a_rotation_with_the_normal_as_y(normal):
+    R = rectifying_rotation(np.array(normal))
+    n = np.array(normal) / np.linalg.norm(normal)
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R) == pytest.approx(1.0)
+    np.testing.assert_allclose(R[1], n, atol=1e-12)
+    # the new optical axis is the old one turned towards the normal only (no yaw added)
+    z = np.array([0.0, 0.0, 1.0])
+    assert R[2] @ np.cross(z, n) == pytest.approx(0.0, abs=1e-12) and R[2] @ z > 0
+
+
+@pytest.mark.parametrize(
+    "pose", [{"pitch_deg": 0.0, "roll_deg": 0.0}, {"pitch_deg": -9.0, "roll_deg": 2.5}]
+)
+def test_stereo_with_the_true_plane_recovers_the_rendered_depth(pose):
+    """A rendered scene (exact GT depth, plane): the stereo depth of the matched dry pixels,
+    in camera heights x the camera height, is the GT depth (no scaling fitted)."""
+    scene = render_scene(3, 512, 256, family="town", camera_height=3.0, ripple=0.0, **pose)
+    found = mirror_stereo_depth(scene.rgb, scene.mask, scene.K, scene.plane_normal)
+    depth = found.depth * scene.plane_distance
+    sel = (depth > 0) & (scene.depth > 0)
+    assert found.coverage > 0.05
+    assert not (found.depth[scene.mask] > 0).any()  # dry pixels only
+    rel = np.abs(depth[sel] - scene.depth[sel]) / scene.depth[sel]
+    assert np.median(rel) < 0.06
+    assert np.mean(rel < 0.25) > 0.8
+
+
+def test_stereo_of_a_photo_without_water_is_empty():
+    scene = render_scene(1, 256, 128)
+    found = mirror_stereo_depth(scene.rgb, np.zeros_like(scene.mask), scene.K, scene.plane_normal)
+    assert found.coverage == 0.0 and not found.depth.any()
+
+
+# ----------------------------------------------------------------------------- the loss
+
+
+def test_median_log_l1_ignores_scale_and_pulls_the_level_only_when_asked():
+    torch.manual_seed(0)
+    target = torch.rand(2, 1, 8, 8) * 10 + 1
+    valid = torch.ones_like(target, dtype=torch.bool)
+    scaled = target * 3.0
+    assert float(median_log_l1(scaled, target, valid)) == pytest.approx(0.0, abs=1e-6)
+    level = float(median_log_l1(scaled, target, valid, level_weight=0.5))
+    assert level == pytest.approx(0.5 * np.log(3.0), rel=1e-5)
+    noisy = target * torch.exp(0.1 * torch.randn_like(target))
+    assert float(median_log_l1(noisy, target, valid)) > 0.03
+    none = torch.zeros_like(valid)
+    pred = scaled.clone().requires_grad_(True)
+    zero = median_log_l1(pred, target, none)
+    assert float(zero.detach()) == 0.0 and zero.requires_grad
+
+
+# ----------------------------------------------------------------------------- the command
+
+
+def _exif_jpeg(path, rgb, focal_35mm):
+    exif = Image.Exif()
+    exif.get_ifd(0x8769)[41989] = focal_35mm
+    Image.fromarray(rgb).save(path, quality=92, exif=exif)
+
+
+@pytest.fixture(scope="module")
+def photo_folder(tmp_path_factory):
+    """Three generated 256x128 photos as plain JPEGs with only an EXIF focal length."""
+    root = tmp_path_factory.mktemp("photos")
+    for i in range(3):
+        scene = render_scene(20 + i, 256, 128, ripple=0.0)
+        _exif_jpeg(root / f"p{i}.jpg", scene.rgb, 24)
+    return root
+
+
+def _depth_params(path):
+    state, _ = io.load_weights(path)
+    return {k: v for k, v in state.items() if k.startswith("depth.")}
+
+
+def test_adapt_end_to_end_on_plain_jpegs_with_exif_focal(photo_folder, tmp_path, capsys):
+    run = tmp_path / "run"
+    rc = cli.main(
+        ["adapt", str(photo_folder), "--out", str(run), "--steps", "3", "--no-progress",
+         "batch_size=2"]
+    )  # fmt: skip
+    out = capsys.readouterr()
+    assert rc == 0, out.err
+    assert "adapted on 3 of 3 photos" in out.out
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["used"] == 3 and summary["steps"] == 3 and summary["skipped"] == []
+    prepared = PreparedPhotos.load(run / "prepared.safetensors")
+    assert all(i["k_source"].startswith("exif") for i in prepared.info)
+    K_exif = intrinsics_from_exif(photo_folder / "p0.jpg", 256, 128)
+    np.testing.assert_allclose(prepared.tensors["K"][0].numpy(), K_exif, rtol=1e-6)
+    # the bundle: adapted depth, the initial segmentation and pose; predicts with the
+    # reflection's plane by default
+    before, after = _depth_params(SHIPPED), _depth_params(run / "model.safetensors")
+    assert before.keys() == after.keys()
+    assert any(not torch.equal(before[k].float(), after[k].float()) for k in before)
+    predictor = Predictor.from_weights(run / "model.safetensors")
+    assert predictor.plane == "reflection" and predictor.seg_net is not None
+    pred = predictor.predict(photo_folder / "p1.jpg")
+    assert pred.depth.shape == (128, 256) and (pred.depth > 0).all()
+    assert (run / "config.yaml").is_file() and (run / "last.ckpt").is_file()
+
+
+def test_adapt_resumes_an_interrupted_run_at_the_same_step(photo_folder, tmp_path, tiny_model):
+    from lightning.pytorch.callbacks import Callback
+
+    class CtrlC(Callback):
+        def on_train_batch_end(self, trainer, *args):
+            if trainer.global_step == 3:
+                raise KeyboardInterrupt
+
+    run = tmp_path / "run"
+    options = {"init": tiny_model, "progress": False}
+    over = [
+        "max_steps=6",
+        "batch_size=1",
+        "checkpoint_every_n_steps=100",
+        "min_water_fraction=0",
+        "log_every_n_steps=1",
+    ]
+    with pytest.raises(KeyboardInterrupt):
+        adapt(photo_folder, run, overrides=over, callbacks=[CtrlC()], **options)
+    saved = torch.load(run / "last.ckpt", map_location="cpu", weights_only=True)
+    assert saved["global_step"] == 3  # saved at the interruption, not at the last period
+    assert not (run / "model.safetensors").exists()  # nothing half-written
+    with pytest.raises(UserError, match="--resume"):
+        adapt(photo_folder, run, overrides=over, **options)
+    summary = adapt(photo_folder, run, overrides=over, resume=True, **options)
+    assert summary["steps"] == 6
+    steps = []
+    for csv in sorted((run / "csv").glob("version_*/metrics.csv")):
+        lines = csv.read_text().splitlines()
+        col = lines[0].split(",").index("step")
+        steps.append([int(line.split(",")[col]) for line in lines[1:]])
+    assert len(steps) == 2 and min(steps[1]) >= 3  # the second start logs steps 3.. only
+
+
+def test_adapt_bad_input_is_clear_and_skips_only_what_it_must(photo_folder, tmp_path, capsys):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert cli.main(["adapt", str(empty), "--out", str(tmp_path / "r0"), "--no-progress"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no images" in err[0]
+    mixed = tmp_path / "mixed"
+    mixed.mkdir()
+    for f in photo_folder.iterdir():
+        (mixed / f.name).write_bytes(f.read_bytes())
+    (mixed / "broken.jpg").write_bytes(b"not a jpeg")
+    Image.fromarray(np.zeros((64, 128, 3), np.uint8)).save(mixed / "small.png")
+    sky = render_scene(5, 256, 128).rgb[:40].repeat(4, axis=0)[:128]  # no water in it
+    Image.fromarray(np.ascontiguousarray(sky)).save(mixed / "dry.png")
+    rc = cli.main(
+        ["adapt", str(mixed), "--out", str(tmp_path / "r1"), "--steps", "1", "--no-progress",
+         "batch_size=2"]
+    )  # fmt: skip
+    out = capsys.readouterr()
+    assert rc == 0, out.err
+    summary = json.loads((tmp_path / "r1" / "summary.json").read_text())
+    reasons = {s["photo"]: s["reason"] for s in summary["skipped"]}
+    assert summary["used"] == 3
+    assert set(reasons) == {"broken.jpg", "small.png", "dry.png"}
+    assert "unreadable" in reasons["broken.jpg"]
+    assert "smaller" in reasons["small.png"] and "no water" in reasons["dry.png"]
+    assert out.err.count("warning: skipped") == 3
+    only_bad = tmp_path / "bad"
+    only_bad.mkdir()
+    (only_bad / "broken.jpg").write_bytes(b"not a jpeg")
+    assert cli.main(["adapt", str(only_bad), "--out", str(tmp_path / "r2"), "--no-progress"]) == 1
+    assert "no usable photo" in capsys.readouterr().err
+
+
+def test_adapt_rejects_bad_options_before_any_work(photo_folder, tmp_path, capsys):
+    run = tmp_path / "run"
+    for extra in (["--steps", "0"], ["--max-minutes", "-1"], ["prior_weight=-1"], ["bogus=1"]):
+        assert cli.main(["adapt", str(photo_folder), "--out", str(run), *extra]) == 1
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "internal error" not in err[0], err
+    assert not (run / "last.ckpt").exists()
