@@ -12,8 +12,9 @@ from reflectdepth.data.synth.generate import render_scene
 from reflectdepth.errors import UserError
 from reflectdepth.mirror_stereo import mirror_stereo_depth, rectifying_rotation
 from reflectdepth.pipeline import Predictor, default_weights_path, intrinsics_from_exif
-from reflectdepth.training.adapt import adapt, median_log_l1
+from reflectdepth.training.adapt import adapt
 from reflectdepth.training.adapt_data import PreparedPhotos
+from reflectdepth.training.adapt_objective import median_log_l1
 
 SHIPPED = default_weights_path()
 
@@ -201,3 +202,29 @@ def test_adapt_rejects_bad_options_before_any_work(photo_folder, tmp_path, capsy
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "internal error" not in err[0], err
     assert not (run / "last.ckpt").exists()
+
+
+def test_refine_depth_net_lowers_the_objective_on_one_photo_and_leaves_the_original(tiny_model):
+    from reflectdepth.training.adapt_objective import adaptation_terms, refine_depth_net
+    from reflectdepth.training.config import load_config
+    from reflectdepth.training.export import load_networks
+
+    net = load_networks(tiny_model)[0]["depth"]
+    scene = render_scene(4, 128, 64, ripple=0.0)
+    stereo = mirror_stereo_depth(scene.rgb, scene.mask, scene.K, scene.plane_normal).depth
+    assert (stereo > 0).any()
+    batch = {
+        "image": torch.from_numpy(scene.rgb).permute(2, 0, 1)[None].float() / 255.0,
+        "mask": torch.from_numpy(scene.mask)[None, None].float(),
+        "stereo": torch.from_numpy(stereo)[None, None],
+    }
+    cfg = load_config("adapt")
+    original = {k: v.clone() for k, v in net.state_dict().items()}
+    refined, info = refine_depth_net(net, batch, cfg, steps=8, lr=1e-3)
+    assert info["loss_last"] < info["loss_first"]
+    assert all(torch.equal(original[k], v) for k, v in net.state_dict().items())
+    with torch.no_grad():
+        batch["prior"] = net(batch["image"], batch["mask"]).depth
+        after = adaptation_terms(refined, batch, cfg)["stereo"]
+        before = adaptation_terms(net, batch, cfg)["stereo"]
+    assert float(after) < float(before)

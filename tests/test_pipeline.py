@@ -317,10 +317,83 @@ def test_plane_from_the_reflection_replaces_the_pose_nets_normal(weights, predic
     mask[H // 2 :] = True
     fallback = mirror.predict(flat, mask=mask)
     assert fallback.plane_source == "network"
+    assert fallback.plane_checks == [
+        "reflection unavailable: 0 of 0 reflection matches agree (need 4)"
+    ]
+    assert fallback.to_json()["plane"]["checks"] == fallback.plane_checks
     np.testing.assert_allclose(fallback.normal, predictor.predict(flat, mask=mask).normal)
     with pytest.raises(UserError, match="plane must be one of network, reflection"):
         Predictor.from_weights(weights, plane="imu")
     assert predictor.plane == "network"
+
+
+def fake_reflection(monkeypatch, normal):
+    """Make the reflection estimator return ``normal`` (as if 40 of 50 matches agreed)."""
+    from reflectdepth import reflection_plane
+
+    found = reflection_plane.PlaneEstimate(np.asarray(normal, np.float64), 50, 40)
+    monkeypatch.setattr(reflection_plane, "estimate_plane_normal", lambda *a, **k: found)
+
+
+def turned(normal, roll_deg=0.0, pitch_deg=0.0):
+    """``normal`` (3,) with its horizon rolled by ``roll_deg`` (about the optical axis) and
+    pitched by ``pitch_deg`` (about x; positive lowers the horizon: looking up)."""
+    r, p = np.radians(roll_deg), np.radians(pitch_deg)
+    Rz = np.array([[np.cos(r), np.sin(r), 0.0], [-np.sin(r), np.cos(r), 0.0], [0.0, 0.0, 1.0]])
+    Rx = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(p), np.sin(p)], [0.0, -np.sin(p), np.cos(p)]])
+    return Rz @ Rx @ np.asarray(normal, np.float64)
+
+
+@pytest.mark.parametrize(("roll", "pitch", "reason"), [(15.0, 0.0, "roll"), (0.0, 10.0, "horizon")])
+def test_an_implausible_reflection_normal_falls_back_to_the_network(
+    weights, predictor, monkeypatch, roll, pitch, reason
+):
+    """A reflection estimate rolled 15 deg, or pitched so that its horizon (row
+    31.5 + 55.7 tan 10 = 41.3) cuts through the bottom-half water, is not used: the pose net's
+    normal is, and the JSON says so and why."""
+    image, mask = scene()
+    net = predictor.predict(image, mask=mask)
+    bad = turned(net.normal, roll, pitch)
+    fake_reflection(monkeypatch, bad)
+    pred = Predictor.from_weights(weights, plane="reflection").predict(image, mask=mask)
+    assert pred.plane_source == "network"
+    np.testing.assert_allclose(pred.normal, net.normal)
+    np.testing.assert_allclose(pred.depth, net.depth)
+    record = json.loads(json.dumps(pred.to_json()))["plane"]
+    assert {"normal", "distance", "unit", "convention", "normal_source"} <= set(record)
+    assert record["normal_source"] == "network"
+    assert any(c.startswith(f"reflection rejected: {reason}:") for c in record["checks"])
+    rejected = record["rejected_normal"]
+    np.testing.assert_allclose(rejected["normal"], bad)
+    assert any(r.startswith(f"{reason}:") for r in rejected["reasons"])
+    assert net.plane_checks == [] and net.to_json()["plane"]["rejected_normal"] is None
+
+
+def test_a_plausible_reflection_normal_is_used_unchanged(weights, predictor, monkeypatch):
+    image, mask = scene()
+    net = predictor.predict(image, mask=mask)
+    good = turned(net.normal, roll_deg=2.0, pitch_deg=-2.0)  # horizon up: water stays below
+    fake_reflection(monkeypatch, good)
+    pred = Predictor.from_weights(weights, plane="reflection").predict(image, mask=mask)
+    assert pred.plane_source == "reflection" and pred.plane_checks == []
+    np.testing.assert_allclose(pred.normal, good, atol=1e-7)
+    given = predictor.predict(image, mask=mask, plane_normal=good)
+    np.testing.assert_array_equal(pred.depth, given.depth)  # the very same plane
+    record = pred.to_json()["plane"]
+    assert record["normal_source"] == "reflection" and record["checks"] == []
+    assert record["rejected_normal"] is None
+
+
+def test_an_implausible_network_normal_is_flagged_not_replaced(predictor):
+    image, mask = scene()
+    net = predictor.predict(image, mask=mask)
+    above = predictor.predict(image, mask=~mask)  # all the water above the level horizon
+    assert above.plane_source == "network"
+    np.testing.assert_allclose(above.normal, net.normal)
+    [flag] = above.plane_checks
+    assert flag.startswith("network implausible: horizon: 100.0 %")
+    assert above.to_json()["plane"]["checks"] == [flag]
+    assert above.to_json()["plane"]["rejected_normal"] is None
 
 
 def test_a_model_trained_on_the_reflection_plane_predicts_with_it(tmp_path):

@@ -6,11 +6,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from reflectdepth.data.synth.camera import rotation_heading_from_camera
 from reflectdepth.data.synth.generate import render_scene
 from reflectdepth.evaluation import ConstantDepthPredictor
 from reflectdepth.reflection_plane import (
+    MAX_ABOVE_HORIZON,
+    MAX_DISAGREEMENT_DEG,
+    MAX_ROLL_DEG,
+    above_horizon_fraction,
+    check_plane_normal,
     estimate_plane_normal,
     normal_from_correspondences,
+    plane_roll_deg,
     reflection_correspondences,
 )
 
@@ -102,3 +109,89 @@ def test_constant_baseline_with_the_reflection_plane():
         s.rgb, K=s.K, mask=s.mask, plane_normal=s.plane_normal
     )
     assert given.plane_source == "given" and err(given.depth * height) < 1e-4  # the exact plane
+
+
+# ------------------------------------------------------------------ plausibility check
+
+
+def camera_normal(pitch_deg, roll_deg):
+    """The water normal of the generator's camera (``data/synth/camera.py``: pitch negative =
+    looking down, roll positive = the horizon rises to the right): world down, camera frame."""
+    return rotation_heading_from_camera(pitch_deg, roll_deg).T @ np.array([0.0, 1.0, 0.0])
+
+
+def bottom_half():
+    mask = np.zeros((128, 256), bool)  # K's image: 256 x 128, principal point row 63.5
+    mask[64:] = True
+    return mask
+
+
+@pytest.mark.parametrize("roll", [-7.0, 0.0, 2.5, 9.0])
+def test_the_roll_of_a_plane_is_the_cameras_roll(roll):
+    assert plane_roll_deg(camera_normal(-12.0, roll)) == pytest.approx(roll, abs=1e-9)
+    assert check_plane_normal(camera_normal(-12.0, roll), bottom_half(), K).passed
+
+
+def test_a_normal_rolled_15_degrees_is_rejected_for_its_roll():
+    # pitched 15 deg down, the horizon (row 63.5 - 180 tan 15 = 15 at the centre, +-34 rows
+    # at the edges) stays above the bottom-half water: only the roll fails
+    n = camera_normal(-15.0, 15.0)
+    check = check_plane_normal(n, bottom_half(), K)
+    assert not check.passed and len(check.reasons) == 1
+    assert check.reasons[0].startswith("roll") and "15.0 deg" in check.reasons[0]
+    assert check.roll_deg == pytest.approx(15.0) and check.above_horizon == 0.0
+    assert not check_plane_normal(camera_normal(-15.0, -15.0), bottom_half(), K).passed
+
+
+def test_a_horizon_through_the_water_is_rejected():
+    # pitched the wrong way (looking up 8 deg): the horizon drops to row
+    # 63.5 + 180 tan 8 = 88.8, so rows 64..88 of the water (39 %) never meet the plane
+    n = camera_normal(8.0, 0.0)
+    check = check_plane_normal(n, bottom_half(), K)
+    assert len(check.reasons) == 1 and check.reasons[0].startswith("horizon")
+    rows_above = np.floor(63.5 + 180.0 * np.tan(np.radians(8.0))) - 64 + 1
+    assert check.above_horizon == pytest.approx(rows_above / 64)
+    assert abs(check.roll_deg) < 1e-9
+
+
+def test_a_level_plane_with_bottom_half_water_passes():
+    check = check_plane_normal(np.array([0.0, 1.0, 0.0]), bottom_half(), K)
+    assert check.passed and check.reasons == ()
+    assert check.roll_deg == 0.0 and check.above_horizon == 0.0 and check.disagreement_deg is None
+    ragged = bottom_half()
+    ragged[63, :4] = True  # a few stray pixels above the horizon are tolerated
+    assert 0 < above_horizon_fraction(np.array([0.0, 1.0, 0.0]), ragged, K) < MAX_ABOVE_HORIZON
+    assert check_plane_normal(np.array([0.0, 1.0, 0.0]), ragged, K).passed
+
+
+def test_above_horizon_fraction_is_the_rays_that_miss_the_plane():
+    rng = np.random.default_rng(3)
+    mask = rng.random((128, 256)) < 0.3
+    n = camera_normal(4.0, -6.0)
+    v, u = np.nonzero(mask)
+    rays = np.linalg.inv(K) @ np.stack([u, v, np.ones_like(u)])  # r = K^-1 [u, v, 1]
+    assert above_horizon_fraction(n, mask, K) == pytest.approx(np.mean(n @ rays <= 0))
+    assert above_horizon_fraction(n, np.zeros((128, 256), bool), K) == 0.0
+
+
+def test_disagreement_with_the_reference_normal():
+    level = np.array([0.0, 1.0, 0.0])
+    near = camera_normal(-(MAX_DISAGREEMENT_DEG - 1.0), 0.0)
+    far = camera_normal(-(MAX_DISAGREEMENT_DEG + 1.0), 0.0)
+    ok = check_plane_normal(near, bottom_half(), K, reference=level)
+    assert ok.passed and ok.disagreement_deg == pytest.approx(MAX_DISAGREEMENT_DEG - 1.0)
+    bad = check_plane_normal(far, bottom_half(), K, reference=level)
+    assert [r.split(":")[0] for r in bad.reasons] == ["disagreement"]
+    assert bad.disagreement_deg == pytest.approx(MAX_DISAGREEMENT_DEG + 1.0)
+    # a roll beyond the limit, checked alone and with the reference: both reasons
+    both = check_plane_normal(camera_normal(-20.0, MAX_ROLL_DEG + 10.0), bottom_half(), K, level)
+    assert [r.split(":")[0] for r in both.reasons] == ["roll", "disagreement"]
+
+
+def test_the_generators_planes_pass_with_their_masks():
+    """Physics: rendered water lies wholly below its true horizon, whatever the tilt."""
+    for seed, (pitch, roll) in enumerate([(-12.0, 3.0), (2.0, -3.0), (-5.0, 0.0)]):
+        s = render_scene(seed, 256, 128, pitch_deg=pitch, roll_deg=roll)
+        check = check_plane_normal(s.plane_normal, s.mask, s.K)
+        assert check.passed and check.above_horizon == 0.0
+        assert check.roll_deg == pytest.approx(roll, abs=1e-6)

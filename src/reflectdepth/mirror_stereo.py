@@ -25,7 +25,7 @@ import dataclasses
 import cv2
 import numpy as np
 
-__all__ = ["StereoDepth", "mirror_stereo_depth", "rectifying_rotation"]
+__all__ = ["StereoDepth", "mirror_stereo_depth", "rectifying_rotation", "stereo_level_factor"]
 
 
 @dataclasses.dataclass
@@ -165,3 +165,15 @@ def mirror_stereo_depth(
     ).astype(np.float32)
     depth[depth > max_depth * distance] = 0.0
     return StereoDepth(depth, float((depth > 0).sum() / dry.sum()))
+
+
+def stereo_level_factor(
+    depth: np.ndarray, stereo: np.ndarray, min_pixels: int = 50
+) -> float | None:
+    """The factor that gives ``depth`` (H, W) the level of the stereo depth ``stereo`` (H, W,
+    0 = none): ``exp(median(ln stereo − ln depth))`` over the pixels both have, or ``None``
+    with fewer than ``min_pixels`` such pixels. Both in the same unit (plane distances)."""
+    sel = (stereo > 0) & (depth > 0)
+    if int(sel.sum()) < min_pixels:
+        return None
+    return float(np.exp(np.median(np.log(stereo[sel]) - np.log(depth[sel]))))

@@ -256,6 +256,15 @@ class Prediction:
         info: extras (refinement losses...).
         plane_source: where ``normal`` came from: ``"network"`` (the pose net),
             ``"reflection"`` (:mod:`reflectdepth.reflection_plane`) or ``"given"``.
+        plane_checks: what the plausibility check of the plane
+            (:func:`~reflectdepth.reflection_plane.check_plane_normal`) found, one line
+            each: ``"reflection rejected: REASON"`` (the pose net's normal used instead),
+            ``"reflection unavailable: WHY"`` (too few matches) or ``"network implausible:
+            REASON"`` (the pose net's normal, used but failing the roll or horizon check);
+            empty when nothing failed.
+        rejected_normal: the reflection estimate that failed the check (``"normal"``,
+            ``"reasons"``, ``"roll_deg"``, ``"above_horizon"``, ``"disagreement_deg"``),
+            else ``None``.
         level_source: the dry depth's overall level: ``"network"`` (its own) or
             ``"photometric"`` (rescaled to the photo's level,
             :mod:`reflectdepth.reflection_level`).
@@ -278,6 +287,8 @@ class Prediction:
     info: dict[str, Any] = dataclasses.field(default_factory=dict)
     plane_source: str = "network"
     level_source: str = "network"
+    plane_checks: list[str] = dataclasses.field(default_factory=list)
+    rejected_normal: dict[str, Any] | None = None
 
     @property
     def size(self) -> tuple[int, int]:
@@ -297,6 +308,8 @@ class Prediction:
                 "unit": self.unit,
                 "convention": "n.X = d, camera frame x right, y down, z forward",
                 "normal_source": self.plane_source,
+                "checks": list(self.plane_checks),
+                "rejected_normal": self.rejected_normal,
             },
             "scale": float(self.scale),
             "unit": self.unit,
@@ -404,8 +417,13 @@ class Predictor:
         plane: where the water plane's normal comes from: ``"network"`` (the pose net, the
             paper) or ``"reflection"`` (:mod:`reflectdepth.reflection_plane`: the epipole of
             the photo and its reflection, from SIFT matches; the pose net's normal where
-            fewer than 4 matches agree). The distance (the scale) is the pose net's either
-            way; a ``plane_normal`` given to :meth:`predict` overrides both.
+            fewer than 4 matches agree, or where the estimate fails
+            :func:`~reflectdepth.reflection_plane.check_plane_normal`: a horizon rolled
+            beyond 10°, water above its horizon, or too far from the pose net's normal —
+            recorded in :attr:`Prediction.plane_checks`). The pose net's normal, when used,
+            is checked too (roll, horizon) and flagged, not replaced. The distance (the
+            scale) is the pose net's either way; a ``plane_normal`` given to
+            :meth:`predict` overrides both (and is not checked).
 
     The defaults of the last four are the measured winners of ``reflectdepth bench`` on
     CPU (BENCHMARKS.md, "Performance" sections).
@@ -768,11 +786,18 @@ class Predictor:
                 prob = F.interpolate(prob_n, size=(h, w), mode="bilinear", align_corners=False)
                 mask = prob >= self.threshold
             sources = ["given" if n is not None else "network" for n in plane_normals]
+            checks: list[list[str]] = [[] for _ in range(b)]
+            rejected: list[dict[str, Any] | None] = [None] * b
             if self.plane == "reflection":
                 normal = normal.clone()
                 for i, given in enumerate(plane_normals):
                     if given is None:
-                        sources[i] = self._reflection_normal(x[i], mask[i, 0], K[i], normal, i)
+                        sources[i], checks[i], rejected[i] = self._reflection_normal(
+                            x[i], mask[i, 0], K[i], normal, i
+                        )
+            for i, source in enumerate(sources):
+                if source == "network":
+                    checks[i] += _network_checks(normal[i], mask[i, 0], K[i])
             if self.level == "photometric":
                 mask_small = F.interpolate(mask.float(), size=x_n.shape[-2:], mode="area") > 0.5
                 depth_n = depth_n * self._level_factors(
@@ -810,23 +835,40 @@ class Predictor:
                     network_size=(int(x_n.shape[-1]), int(x_n.shape[-2])),
                     plane_source=sources[i],
                     level_source=self.level,
+                    plane_checks=checks[i],
+                    rejected_normal=rejected[i],
                 )
             )
         return out
 
     def _reflection_normal(
         self, x: torch.Tensor, mask: torch.Tensor, K: torch.Tensor, normal: torch.Tensor, i: int
-    ) -> str:
-        """Put the reflection estimate of image ``x`` (3, H, W) in ``normal[i]``; say which
-        normal image ``i`` got (``"reflection"``, or ``"network"`` when too few matches)."""
-        from reflectdepth.reflection_plane import estimate_plane_normal
+    ) -> tuple[str, list[str], dict[str, Any] | None]:
+        """Put the reflection estimate of image ``x`` (3, H, W; water ``mask`` (H, W), ``K``
+        (3, 3)) in ``normal[i]`` when it passes the plausibility check against the mask and
+        the pose net's ``normal[i]``. Returns which normal image ``i`` got (``"reflection"``
+        or ``"network"``), the :attr:`Prediction.plane_checks` lines and the rejected
+        estimate (:attr:`Prediction.rejected_normal`)."""
+        from reflectdepth.reflection_plane import check_plane_normal, estimate_plane_normal
 
         rgb = (x.permute(1, 2, 0).cpu().numpy() * 255.0).round().astype(np.uint8)
-        estimate = estimate_plane_normal(rgb, mask.cpu().numpy(), K.double().cpu().numpy())
+        mask_np, K_np = mask.cpu().numpy(), K.double().cpu().numpy()
+        estimate = estimate_plane_normal(rgb, mask_np, K_np)
         if estimate.normal is None:
-            return "network"
+            why = f"{estimate.inliers} of {estimate.matches} reflection matches agree (need 4)"
+            return "network", [f"reflection unavailable: {why}"], None
+        check = check_plane_normal(estimate.normal, mask_np, K_np, normal[i].double().cpu().numpy())
+        if not check.passed:
+            rejected = {
+                "normal": [float(v) for v in estimate.normal],
+                "reasons": list(check.reasons),
+                "roll_deg": check.roll_deg,
+                "above_horizon": check.above_horizon,
+                "disagreement_deg": check.disagreement_deg,
+            }
+            return "network", [f"reflection rejected: {r}" for r in check.reasons], rejected
         normal[i] = torch.from_numpy(estimate.normal).to(normal)
-        return "reflection"
+        return "reflection", [], None
 
     def _level_factors(
         self,
@@ -937,6 +979,18 @@ def _check_heights(heights: Sequence[float | None]) -> None:
     for hgt in heights:
         if hgt is not None and not (math.isfinite(hgt) and hgt > 0):
             raise UserError(f"camera height must be a positive number of metres, got {hgt}")
+
+
+def _network_checks(normal: torch.Tensor, mask: torch.Tensor, K: torch.Tensor) -> list[str]:
+    """:attr:`Prediction.plane_checks` lines for the pose net's ``normal`` (3,) of a photo
+    with water ``mask`` (H, W) and ``K`` (3, 3): its roll and horizon checks (it is used
+    all the same: there is no better normal to fall back to)."""
+    from reflectdepth.reflection_plane import check_plane_normal
+
+    check = check_plane_normal(
+        normal.double().cpu().numpy(), mask.cpu().numpy(), K.double().cpu().numpy()
+    )
+    return [f"network implausible: {r}" for r in check.reasons]
 
 
 def _unit_normal(normal: Sequence[float]) -> torch.Tensor:

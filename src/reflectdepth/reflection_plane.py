@@ -18,6 +18,12 @@ to those of the water part flipped upside down (the virtual view, so that the de
 compare like with like), both contrast-equalised (CLAHE; the reflection is much darker),
 with Lowe's ratio test and the reflection required below its source within a column band.
 No labels, no network, no training: the image, its water mask and ``K``.
+
+An epipole from a handful of matches can still be wrong (repeated texture, a mask that
+lets shore through). :func:`check_plane_normal` tests any candidate normal against the
+physics and the other evidence: the roll of its horizon, which side of its horizon the
+water mask lies on, and its angle to a reference normal (the pose network's); the
+:class:`~reflectdepth.pipeline.Predictor` falls back or flags what fails.
 """
 
 from __future__ import annotations
@@ -28,10 +34,17 @@ import cv2
 import numpy as np
 
 __all__ = [
+    "MAX_ABOVE_HORIZON",
+    "MAX_DISAGREEMENT_DEG",
+    "MAX_ROLL_DEG",
+    "PlaneCheck",
     "PlaneEstimate",
+    "above_horizon_fraction",
+    "check_plane_normal",
     "estimate_plane_normal",
     "normal_angle_deg",
     "normal_from_correspondences",
+    "plane_roll_deg",
     "reflection_correspondences",
 ]
 
@@ -205,3 +218,122 @@ def estimate_plane_normal(
     normal, inliers = normal_from_correspondences(p, q, K, threshold_px=threshold_px)
     count = int(inliers.sum())
     return PlaneEstimate(normal if count >= min_inliers else None, len(p), count)
+
+
+# --------------------------------------------------------------------------------------------
+# plausibility of a plane normal
+
+# The limits below were checked on OUR synthetic data only: 200 scenes of
+# `reflectdepth synth /tmp/plane_syn --num 200 --size 512x256 --seed 11`, the shipped model's
+# predicted masks and pose-net normals, the reflection estimate of each (196 with one):
+# 188 within 2 deg of the GT plane ("right"), 4 between 2 and 5 deg, 4 beyond 10 deg.
+
+MAX_ROLL_DEG = 10.0
+"""Largest plausible roll of the water's horizon, ``atan2(n_x, n_y)``, in degrees. A water
+photo is taken level or nearly so: a horizon tilted by 10 deg is a spoilt photo, and boat or
+drone gimbals hold a few degrees. Our generator rolls the camera by at most 3 deg
+(``data/synth/scenes.py``), so the pose net never learnt more (its rolls on the 200 scenes:
+-0.5..0 deg), and the right reflection estimates' roll is within 0.6 deg of the truth.
+A 10 deg roll is 3x the generator's range plus far more than the estimator's error."""
+
+MAX_ABOVE_HORIZON = 0.03
+"""Largest fraction of the water mask allowed at or above a normal's horizon (rays that
+never meet the plane, ``n·r ≤ 0``). Real water lies wholly below the true horizon (0 % for
+every GT mask under its GT plane); a predicted mask has stray pixels: at most 1.3 % above
+the GT plane's horizon, 2.0 % above the pose net's, 0.2 % above the right reflection
+estimates'. The wrong estimates put 4.3 % and 51 % of the water above their horizon."""
+
+MAX_DISAGREEMENT_DEG = 11.0
+"""Largest angle in degrees between a reflection estimate and the pose network's normal.
+Right estimates (< 2 deg from the GT) lie 0.2..8.5 deg from the pose net's normal (median
+2.3, 95th percentile 4.6: the pose net's own error, up to 8.4 deg); wrong ones (> 5 deg)
+13.5..24 deg; 11 is the middle of that gap (it rejects all 4 wrong estimates and none of
+the 192 others)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PlaneCheck:
+    """Result of :func:`check_plane_normal`.
+
+    Attributes:
+        roll_deg: roll of the plane's horizon, ``atan2(n_x, n_y)`` in degrees (positive:
+            the horizon rises towards the right of the image).
+        above_horizon: fraction of the water pixels at or above the horizon (``n·r ≤ 0``).
+        disagreement_deg: angle to the reference normal in degrees (``None`` without one).
+        reasons: why the normal is implausible, each starting with the failed check's name
+            (``"roll"``, ``"horizon"``, ``"disagreement"``); empty when it passes.
+    """
+
+    roll_deg: float
+    above_horizon: float
+    disagreement_deg: float | None
+    reasons: tuple[str, ...]
+
+    @property
+    def passed(self) -> bool:
+        """No check failed."""
+        return not self.reasons
+
+
+def plane_roll_deg(normal: np.ndarray) -> float:
+    """Roll of the horizon of the plane with normal ``(3,)`` (camera → water), degrees:
+    ``atan2(n_x, n_y)``; for our generator's camera exactly its roll (``data/synth/camera.py``)."""
+    return float(np.degrees(np.arctan2(normal[0], normal[1])))
+
+
+def above_horizon_fraction(normal: np.ndarray, mask: np.ndarray, K: np.ndarray) -> float:
+    """Fraction of the ``True`` pixels of ``mask`` ``bool (H, W)`` whose rays
+    ``r = K⁻¹[u, v, 1]`` (``K`` ``(3, 3)`` pixels) never meet the plane: ``n·r ≤ 0``
+    (0 for an empty mask)."""
+    v, u = np.nonzero(np.asarray(mask, bool))
+    if len(u) == 0:
+        return 0.0
+    g = np.linalg.inv(np.asarray(K, np.float64)).T @ np.asarray(normal, np.float64)
+    return float(np.mean(g[0] * u + g[1] * v + g[2] <= 0.0))
+
+
+def check_plane_normal(
+    normal: np.ndarray,
+    mask: np.ndarray,
+    K: np.ndarray,
+    reference: np.ndarray | None = None,
+    *,
+    max_roll_deg: float = MAX_ROLL_DEG,
+    max_above_horizon: float = MAX_ABOVE_HORIZON,
+    max_disagreement_deg: float = MAX_DISAGREEMENT_DEG,
+) -> PlaneCheck:
+    """Is ``normal`` a plausible water plane for this photo?
+
+    Args:
+        normal: ``(3,)`` candidate normal, camera frame (OpenCV), camera → water.
+        mask: ``bool (H, W)`` the photo's water mask (predicted or given).
+        K: ``(3, 3)`` intrinsics of the mask's resolution, pixels.
+        reference: ``(3,)`` another estimate of the normal (the pose network's), or ``None``
+            to skip the disagreement check.
+        max_roll_deg, max_above_horizon, max_disagreement_deg: the limits
+            (:data:`MAX_ROLL_DEG`, :data:`MAX_ABOVE_HORIZON`, :data:`MAX_DISAGREEMENT_DEG`).
+
+    Returns:
+        :class:`PlaneCheck` with the measured values and the failed checks' reasons.
+    """
+    normal = np.asarray(normal, np.float64)
+    normal = normal / np.linalg.norm(normal)
+    roll = plane_roll_deg(normal)
+    above = above_horizon_fraction(normal, mask, K)
+    reasons = []
+    if abs(roll) > max_roll_deg:
+        reasons.append(f"roll: the horizon is rolled {roll:.1f} deg (limit {max_roll_deg:g})")
+    if above > max_above_horizon:
+        reasons.append(
+            f"horizon: {100 * above:.1f} % of the water pixels lie at or above the plane's "
+            f"horizon (limit {100 * max_above_horizon:g} %)"
+        )
+    angle = None
+    if reference is not None:
+        angle = normal_angle_deg(normal, np.asarray(reference, np.float64))
+        if angle > max_disagreement_deg:
+            reasons.append(
+                f"disagreement: {angle:.1f} deg from the reference normal "
+                f"(limit {max_disagreement_deg:g})"
+            )
+    return PlaneCheck(roll, above, angle, tuple(reasons))

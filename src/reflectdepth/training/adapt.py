@@ -47,38 +47,14 @@ from lightning.pytorch.callbacks import Callback
 from reflectdepth import io
 from reflectdepth.data.augment import photometric_augment
 from reflectdepth.errors import UserError
-from reflectdepth.losses import edge_aware_smoothness
 from reflectdepth.training.adapt_data import PreparedPhotos, find_photos, prepare_photos
+from reflectdepth.training.adapt_objective import adaptation_terms
 from reflectdepth.training.config import AdaptConfig, config_to_dict, load_config, write_config
 from reflectdepth.training.run import LastCheckpoint, build_loggers, resolve_precision
 
 log = logging.getLogger(__name__)
 
 PREPARED_NAME = "prepared.safetensors"
-
-
-def median_log_l1(
-    pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor, level_weight: float = 0.0
-) -> torch.Tensor:
-    """Robust log-depth loss, per image then averaged over images with valid pixels -> scalar.
-
-    ``g = ln pred − ln target`` on ``valid`` (B, 1, H, W) pixels; per image
-    ``mean |g − median g| + level_weight · |median g|``: the first term compares shapes (it
-    does not depend on a common scale), the second pulls the level. 0 (attached to the graph)
-    when no image has a valid pixel.
-    """
-    losses = []
-    for i in range(pred.shape[0]):
-        sel = valid[i].bool()
-        if not bool(sel.any()):
-            continue
-        g = pred[i][sel].clamp_min(1e-6).log() - target[i][sel].clamp_min(1e-6).log()
-        med = g.detach().median()
-        term = (g - med).abs().mean()
-        if level_weight > 0:
-            term = term + level_weight * (g.median()).abs()
-        losses.append(term)
-    return torch.stack(losses).mean() if losses else (pred * 0.0).sum()
 
 
 class PreparedDataset(torch.utils.data.Dataset):
@@ -127,19 +103,8 @@ class AdaptSystem(pl.LightningModule):
         self.depth_net = depth_net
 
     def terms(self, batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """The loss and its terms (scalars) of one batch."""
-        cfg = self.cfg
-        mask = batch["mask"]
-        out = self.depth_net(batch.get("image_aug", batch["image"]), mask)
-        depth = out.depth.float()
-        dry = mask < 0.5
-        stereo = median_log_l1(
-            depth, batch["stereo"], dry & (batch["stereo"] > 0), cfg.stereo_level_weight
-        )
-        prior = median_log_l1(depth, batch["prior"], dry & (batch["prior"] > 0))
-        smooth = edge_aware_smoothness(out.disp.float(), batch["image"].float())
-        loss = cfg.stereo_weight * stereo + cfg.prior_weight * prior + cfg.smoothness * smooth
-        return {"loss": loss, "stereo": stereo, "prior": prior, "smoothness": smooth}
+        """The loss and its terms (scalars) of one batch (:func:`adaptation_terms`)."""
+        return adaptation_terms(self.depth_net, batch, self.cfg)
 
     def training_step(self, batch: Mapping[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
         terms = self.terms(batch)
@@ -185,20 +150,29 @@ class StepProgress(Callback):
             self.bar.close()
 
 
+#: Photos (evenly spaced) on which the summary's loss before / after is measured.
+SUMMARY_PHOTOS = 64
+#: Seconds of the budget kept for the summary and the export after training.
+RESERVE_S = 45.0
+
+
 @torch.no_grad()
 def mean_loss(system: AdaptSystem, prepared: PreparedPhotos, batch_size: int = 8) -> dict:
-    """The loss terms over all prepared photos (no augmentation, eval mode) -> floats."""
+    """The loss terms over up to :data:`SUMMARY_PHOTOS` evenly spaced prepared photos (no
+    augmentation, eval mode) -> floats."""
     was_training = system.training
     system.eval()
     data = PreparedDataset(prepared)
+    step = max(1, len(data) // SUMMARY_PHOTOS)
+    chosen = list(range(0, len(data), step))[:SUMMARY_PHOTOS]
     sums: dict[str, float] = {}
-    for start in range(0, len(data), batch_size):
-        items = [data[i] for i in range(start, min(start + batch_size, len(data)))]
+    for start in range(0, len(chosen), batch_size):
+        items = [data[i] for i in chosen[start : start + batch_size]]
         batch = {k: torch.stack([it[k] for it in items]).to(system.device) for k in items[0]}
         for k, v in system.terms(batch).items():
             sums[k] = sums.get(k, 0.0) + float(v) * len(items)
     system.train(was_training)
-    return {k: v / max(len(data), 1) for k, v in sums.items()}
+    return {k: v / max(len(chosen), 1) for k, v in sums.items()}
 
 
 def _bundle_train_config(init_config: Mapping[str, Any], cfg: AdaptConfig) -> dict[str, Any]:
@@ -291,7 +265,7 @@ def adapt(
     pl.seed_everything(cfg.seed, workers=True, verbose=False)
     system = AdaptSystem(cfg, nets["depth"].train())
     loss_before = mean_loss(system, prepared)
-    budget_s = cfg.max_minutes * 60.0 - (time.monotonic() - started)
+    budget_s = cfg.max_minutes * 60.0 - (time.monotonic() - started) - RESERVE_S
     if budget_s <= 0:
         raise UserError(f"max_minutes={cfg.max_minutes}: no time left to train after preparing")
     extra_callbacks = [StepProgress(cfg.max_steps)] if progress else []
@@ -370,4 +344,4 @@ def _overrides(overrides: Mapping[str, Any] | Iterable[str] | None) -> dict[str,
     return parse_overrides(overrides)
 
 
-__all__ = ["AdaptSystem", "PreparedDataset", "adapt", "median_log_l1"]
+__all__ = ["AdaptSystem", "PreparedDataset", "adapt"]

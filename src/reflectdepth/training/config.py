@@ -312,7 +312,9 @@ class AdaptConfig(CommonConfig):
     smoothness: float = 1e-3
     min_water_fraction: float = 0.01  # photos with less predicted water are skipped
     max_minutes: float = 25.0  # wall-clock budget of the whole command (prepare + train)
-    predict_level: str = "network"  # the bundle's default --level at prediction
+    # the bundle's default --level: "photometric" (each photo's level from a plane sweep of its
+    # reflection, the best of our recipes on our own scenes, findings §11) or "network"
+    predict_level: str = "photometric"
     # CommonConfig defaults for this job
     batch_size: int = 4
     lr: float = 3e-5
