@@ -122,6 +122,7 @@ def test_adapt_end_to_end_on_plain_jpegs_with_exif_focal(photo_folder, tmp_path,
     assert any(not torch.equal(before[k].float(), after[k].float()) for k in before)
     predictor = Predictor.from_weights(run / "model.safetensors")
     assert predictor.plane == "reflection" and predictor.seg_net is not None
+    assert predictor.level == "stereo" and predictor.refine == "stereo"
     pred = predictor.predict(photo_folder / "p1.jpg")
     assert pred.depth.shape == (128, 256) and (pred.depth > 0).all()
     assert (run / "config.yaml").is_file() and (run / "last.ckpt").is_file()
@@ -228,3 +229,34 @@ def test_refine_depth_net_lowers_the_objective_on_one_photo_and_leaves_the_origi
         after = adaptation_terms(refined, batch, cfg)["stereo"]
         before = adaptation_terms(net, batch, cfg)["stereo"]
     assert float(after) < float(before)
+
+
+# ----------------------------------------------------------------------------- at prediction
+
+
+@pytest.fixture(scope="module")
+def rendered():
+    return render_scene(8, 512, 256, family="town", camera_height=3.0, ripple=0.0, pitch_deg=-5.0)
+
+
+def test_stereo_level_gives_the_dry_depth_the_reflections_level(rendered):
+    scene = rendered
+    stereo = Predictor.from_weights(plane="reflection", level="stereo")
+    pred = stereo.predict(scene.rgb, K=scene.K)
+    assert pred.plane_source == "reflection" and pred.level_source == "stereo"
+    assert pred.to_json()["depth_level"] == "stereo"
+    dry = (~scene.mask) & (scene.depth > 0) & (pred.network_depth > 0)
+    ratio = np.median(pred.network_depth[dry] / (scene.depth[dry] / scene.plane_distance))
+    assert 0.85 < ratio < 1.15  # camera heights, without any scaling fitted
+    fallback = Predictor.from_weights(plane="network", level="stereo").predict(scene.rgb, K=scene.K)
+    assert fallback.level_source == "photometric"  # no stereo through the pose net's plane
+
+
+def test_stereo_refinement_fits_the_photos_own_reflection(rendered):
+    scene = rendered
+    predictor = Predictor.from_weights(plane="reflection", level="stereo", refine="stereo")
+    pred = predictor.predict(scene.rgb, K=scene.K, refine_steps=4)
+    assert pred.refine_steps == 4 and pred.info["stereo_pixels"] > 100
+    assert pred.info["loss_last"] < pred.info["loss_first"]
+    with pytest.raises(UserError, match="refine must be one of"):
+        Predictor.from_weights(refine="bogus")

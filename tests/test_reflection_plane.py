@@ -195,3 +195,17 @@ def test_the_generators_planes_pass_with_their_masks():
         check = check_plane_normal(s.plane_normal, s.mask, s.K)
         assert check.passed and check.above_horizon == 0.0
         assert check.roll_deg == pytest.approx(roll, abs=1e-6)
+
+
+def test_the_horizon_check_discounts_mask_errors_the_reference_shares():
+    """A blob of dry land taken for water far above every horizon (here 30 % of the mask)
+    does not condemn a normal: with a reference, only the excess over the reference counts."""
+    mask = bottom_half()
+    mask[:30, :] = True  # rows 0..29: 30 of the 94 mask rows, far above the level horizon
+    level = np.array([0.0, 1.0, 0.0])
+    assert above_horizon_fraction(level, mask, K) > MAX_ABOVE_HORIZON
+    assert not check_plane_normal(level, mask, K).passed  # no reference: absolute
+    assert check_plane_normal(level, mask, K, reference=level).passed
+    # a normal pitched the wrong way still fails against the same reference
+    wrong = check_plane_normal(camera_normal(12.0, 0.0), mask, K, reference=level)
+    assert any(r.startswith("horizon") for r in wrong.reasons)

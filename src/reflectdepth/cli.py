@@ -95,10 +95,12 @@ def _add_model_args(p: argparse.ArgumentParser, precision: str = "fp32") -> None
         "network's where too few matches agree); default: what the model was trained with",
     )  # fmt: skip
     p.add_argument(
-        "--level", choices=["network", "photometric"], default=None,
-        help="the dry depth's overall level: the network's own, or each photo's photometric "
-        "level (a plane sweep of its reflection through the water plane; ~55 ms); default: "
-        "what the model was trained with",
+        "--level", choices=["network", "photometric", "stereo"], default=None,
+        help="the dry depth's overall level: the network's own, each photo's photometric "
+        "level (a plane sweep of its reflection through the water plane; ~55 ms), or the "
+        "median of its reflection stereo depth (OpenCV SGBM through the reflection's plane; "
+        "the photometric level where the plane is the network's or too little matches); "
+        "default: what the model was trained with (adapt's bundles: stereo)",
     )  # fmt: skip
 
 

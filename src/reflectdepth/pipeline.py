@@ -59,7 +59,8 @@ DEFAULT_THRESHOLD = 0.5
 RUNTIMES = ("torch", "onnx")
 PRECISIONS = ("fp32", "bf16", "fp16")
 PLANE_SOURCES = ("network", "reflection")
-LEVEL_SOURCES = ("network", "photometric")
+LEVEL_SOURCES = ("network", "photometric", "stereo")
+REFINE_OBJECTIVES = ("photometric", "stereo")
 #: ``precision="auto"``: bf16 where the device has native bf16 (and the torch runtime runs
 #: the networks), else fp32 -- :func:`resolve_precision`.
 AUTO_PRECISION = "auto"
@@ -68,6 +69,8 @@ DEFAULT_WEIGHTS = "weights/default.safetensors"
 #: from the shipped model (BENCHMARKS.md): 50 steps at 1e-5 lower the entire-image AbsRel
 #: 0.169 -> 0.139, while 100 steps at the training lr (2e-4) raise it to 0.424.
 REFINE_LR = 1e-5
+#: Adam learning rate of ``refine="stereo"`` (the adaptation objective on one photo).
+REFINE_STEREO_LR = 1e-4
 NO_DEFAULT_MODEL = (
     "no shipped default model found; pass --weights PATH (train one with `make weights`)"
 )
@@ -265,9 +268,10 @@ class Prediction:
         rejected_normal: the reflection estimate that failed the check (``"normal"``,
             ``"reasons"``, ``"roll_deg"``, ``"above_horizon"``, ``"disagreement_deg"``),
             else ``None``.
-        level_source: the dry depth's overall level: ``"network"`` (its own) or
+        level_source: the dry depth's overall level: ``"network"`` (its own),
             ``"photometric"`` (rescaled to the photo's level,
-            :mod:`reflectdepth.reflection_level`).
+            :mod:`reflectdepth.reflection_level`) or ``"stereo"`` (rescaled to the median
+            of the reflection's stereo depth, :mod:`reflectdepth.mirror_stereo`).
     """
 
     depth: np.ndarray
@@ -424,9 +428,19 @@ class Predictor:
             is checked too (roll, horizon) and flagged, not replaced. The distance (the
             scale) is the pose net's either way; a ``plane_normal`` given to
             :meth:`predict` overrides both (and is not checked).
+        level: the dry depth's overall level: ``"network"`` (the depth net's own),
+            ``"photometric"`` (each photo's level from a plane sweep of its reflection,
+            :mod:`reflectdepth.reflection_level`) or ``"stereo"`` (the median of the
+            reflection's stereo depth of the dry pixels, :mod:`reflectdepth.mirror_stereo`,
+            where the normal is the reflection's or given and 50 pixels match; the
+            photometric level elsewhere).
+        refine: the objective of test-time refinement: ``"photometric"`` (the paper's loop,
+            the training loss of :class:`~reflectdepth.training.depth.DepthSystem`) or
+            ``"stereo"`` (:func:`~reflectdepth.training.adapt_objective.refine_depth_net`:
+            the photo's reflection stereo depth, the network's own shape kept elsewhere).
 
-    The defaults of the last four are the measured winners of ``reflectdepth bench`` on
-    CPU (BENCHMARKS.md, "Performance" sections).
+    The defaults of precision, channels-last and compile are the measured winners of
+    ``reflectdepth bench`` on CPU (BENCHMARKS.md, "Performance" sections).
     """
 
     def __init__(
@@ -444,6 +458,7 @@ class Predictor:
         compile: bool = False,
         plane: str = "network",
         level: str = "network",
+        refine: str = "photometric",
     ) -> None:
         missing = [name for name in ("depth", "pose") if name not in networks]
         if missing:
@@ -480,6 +495,9 @@ class Predictor:
         if level not in LEVEL_SOURCES:
             raise UserError(f"level must be one of {', '.join(LEVEL_SOURCES)}, got {level!r}")
         self.level = level
+        if refine not in REFINE_OBJECTIVES:
+            raise UserError(f"refine must be one of {', '.join(REFINE_OBJECTIVES)}, got {refine!r}")
+        self.refine = refine
         self.channels_last, self.compile = bool(channels_last), bool(compile)
         self._infer = self._inference_networks()
 
@@ -519,11 +537,16 @@ class Predictor:
         train = config.get("train_config") or {}
         if threshold is None:
             threshold = float(train.get("seg_threshold", train.get("threshold", DEFAULT_THRESHOLD)))
-        if options.get("plane") is None:  # a model trained on the reflection plane uses it
+        # defaults: the bundle's "predict" entry, else what the model was trained with (a
+        # model trained on the reflection plane or the photometric level uses it)
+        defaults = config.get("predict") or {}
+        if options.get("plane") is None:
             trained_on = train.get("pose_source") == "reflection"
-            options["plane"] = "reflection" if trained_on else "network"
-        if options.get("level") is None:  # and one trained on the photometric level uses it
-            options["level"] = str(train.get("depth_level", "network"))
+            options["plane"] = defaults.get("plane", "reflection" if trained_on else "network")
+        if options.get("level") is None:
+            options["level"] = str(defaults.get("level", train.get("depth_level", "network")))
+        if options.get("refine") is None:
+            options["refine"] = str(defaults.get("refine", "photometric"))
         return cls(networks, size, threshold, config, [str(p) for p in paths], device, **options)
 
     # ------------------------------------------------------------------ description
@@ -606,9 +629,16 @@ class Predictor:
         with torch.inference_mode():
             prob_n = self._segment(x_n, user_mask_n)
         mask_n = (prob_n >= self.threshold).float().clone()  # a normal (non-inference) tensor
-        depth_net, pose_net, info = self._refine(
-            x_n, K_n, mask_n, refine_steps, refine_lr, progress
-        )
+        if self.refine == "stereo":
+            first = self._predict_tensors(x, K_in, user_mask, [None], [plane_normal])[0]
+            depth_net, info = self._refine_stereo(
+                rgb, first, x_n, mask_n, refine_steps, refine_lr, progress
+            )
+            pose_net = self._infer["pose"]
+        else:
+            depth_net, pose_net, info = self._refine(
+                x_n, K_n, mask_n, refine_steps, refine_lr, progress
+            )
         pred = self._predict_tensors(
             x, K_in, user_mask, [camera_height], [plane_normal], depth_net, pose_net
         )[0]
@@ -798,11 +828,15 @@ class Predictor:
             for i, source in enumerate(sources):
                 if source == "network":
                     checks[i] += _network_checks(normal[i], mask[i, 0], K[i])
-            if self.level == "photometric":
+            levels = [self.level] * b
+            if self.level in ("photometric", "stereo"):
                 mask_small = F.interpolate(mask.float(), size=x_n.shape[-2:], mode="area") > 0.5
-                depth_n = depth_n * self._level_factors(
-                    x_n, mask_small, K_n, normal, distance, depth_n
-                )
+                factors = self._level_factors(x_n, mask_small, K_n, normal, distance, depth_n)
+                if self.level == "stereo":
+                    factors, levels = self._stereo_level_factors(
+                        x, mask, K, normal, distance, depth_n, sources, factors
+                    )
+                depth_n = depth_n * factors
             depth = F.interpolate(depth_n, size=(h, w), mode="bilinear", align_corners=False)
             completed = geometry.complete_with_plane(
                 depth, mask, normal, distance, K.float(),
@@ -834,12 +868,49 @@ class Predictor:
                     mask_source="predicted" if user_mask is None else "user",
                     network_size=(int(x_n.shape[-1]), int(x_n.shape[-2])),
                     plane_source=sources[i],
-                    level_source=self.level,
+                    level_source=levels[i],
                     plane_checks=checks[i],
                     rejected_normal=rejected[i],
                 )
             )
         return out
+
+    def _stereo_level_factors(
+        self,
+        x: torch.Tensor,
+        mask: torch.Tensor,
+        K: torch.Tensor,
+        normal: torch.Tensor,
+        distance: torch.Tensor,
+        depth_n: torch.Tensor,
+        sources: Sequence[str],
+        fallback: torch.Tensor,
+    ) -> tuple[torch.Tensor, list[str]]:
+        """``level="stereo"``: per image the factor ``(B, 1, 1, 1)`` that gives the network
+        depth ``depth_n`` (B, 1, h, w) the level of the reflection's stereo depth of the dry
+        pixels (:func:`~reflectdepth.mirror_stereo.mirror_stereo_depth` on the input image
+        ``x`` (B, 3, H, W) with ``mask`` (B, 1, H, W) and ``K``, through the plane ``normal``
+        at ``distance``), where the normal came from the reflection (or was given) and at
+        least 50 pixels matched; elsewhere ``fallback`` (the photometric level). Returns the
+        factors and each image's level source (``"stereo"`` or ``"photometric"``)."""
+        from reflectdepth.mirror_stereo import mirror_stereo_depth, stereo_level_factor
+
+        factors, levels = fallback.clone(), ["photometric"] * len(sources)
+        h, w = x.shape[-2:]
+        depth = F.interpolate(depth_n, size=(h, w), mode="bilinear", align_corners=False)
+        for i, source in enumerate(sources):
+            if source not in ("reflection", "given"):
+                continue
+            rgb = (x[i].permute(1, 2, 0).cpu().numpy() * 255.0).round().astype(np.uint8)
+            stereo = mirror_stereo_depth(
+                rgb, mask[i, 0].cpu().numpy(), K[i].double().cpu().numpy(),
+                normal[i].double().cpu().numpy(), distance=float(distance[i]),
+            ).depth  # fmt: skip
+            factor = stereo_level_factor(depth[i, 0].float().cpu().numpy(), stereo)
+            if factor is not None:
+                factors[i] = factor
+                levels[i] = "stereo"
+        return factors, levels
 
     def _reflection_normal(
         self, x: torch.Tensor, mask: torch.Tensor, K: torch.Tensor, normal: torch.Tensor, i: int
@@ -919,6 +990,46 @@ class Predictor:
             pose_distance=pose_cfg.get("distance", values.get("pose_distance", "fixed")),
         )
         return load_config("depth", overrides=values)
+
+    def _refine_stereo(
+        self,
+        rgb: np.ndarray,
+        first: Prediction,
+        x_n: torch.Tensor,
+        mask_n: torch.Tensor,
+        steps: int,
+        lr: float | None,
+        progress: bool,
+    ) -> tuple[torch.nn.Module, dict[str, Any]]:
+        """``refine="stereo"``: a copy of the depth net fine-tuned on one photo with the
+        adaptation objective (:func:`~reflectdepth.training.adapt_objective.refine_depth_net`):
+        the stereo depth of the photo ``rgb`` (H, W, 3) through the plane of its unrefined
+        prediction ``first`` (none when that plane is the pose net's: a doubtful plane gives
+        confidently wrong matches), at the network size of ``x_n`` / ``mask_n``."""
+        from reflectdepth.mirror_stereo import mirror_stereo_depth
+        from reflectdepth.training.adapt_data import stereo_to_network
+        from reflectdepth.training.adapt_objective import refine_depth_net
+        from reflectdepth.training.config import load_config
+
+        net_h, net_w = x_n.shape[-2:]
+        stereo = np.zeros((net_h, net_w), np.float32)
+        if first.plane_source != "network":
+            found = mirror_stereo_depth(
+                rgb, first.mask, first.K, first.normal, distance=first.distance
+            )
+            stereo = stereo_to_network(found.depth, (net_w, net_h))
+        stereo_t = torch.from_numpy(stereo)[None, None].to(x_n) * (1.0 - mask_n)
+        adapt_cfg = dict((self.config.get("adapt") or {}).get("config") or {})
+        keys = ("stereo_weight", "stereo_level_weight", "prior_weight", "smoothness")
+        cfg = load_config("adapt", overrides={k: adapt_cfg[k] for k in keys if k in adapt_cfg})
+        batch = {"image": x_n.clone(), "mask": mask_n, "stereo": stereo_t}
+        lr = lr or REFINE_STEREO_LR
+        try:
+            net, info = refine_depth_net(self.depth_net, batch, cfg, steps, lr, progress)
+        except FloatingPointError as exc:
+            raise UserError(f"refinement diverged: {exc}; use a lower --refine-lr") from None
+        info["stereo_pixels"] = int((stereo > 0).sum())
+        return net, info
 
     def _refine(
         self,

@@ -236,12 +236,17 @@ drone gimbals hold a few degrees. Our generator rolls the camera by at most 3 de
 -0.5..0 deg), and the right reflection estimates' roll is within 0.6 deg of the truth.
 A 10 deg roll is 3x the generator's range plus far more than the estimator's error."""
 
-MAX_ABOVE_HORIZON = 0.03
+MAX_ABOVE_HORIZON = 0.25
 """Largest fraction of the water mask allowed at or above a normal's horizon (rays that
-never meet the plane, ``n·r ≤ 0``). Real water lies wholly below the true horizon (0 % for
-every GT mask under its GT plane); a predicted mask has stray pixels: at most 1.3 % above
-the GT plane's horizon, 2.0 % above the pose net's, 0.2 % above the right reflection
-estimates'. The wrong estimates put 4.3 % and 51 % of the water above their horizon."""
+never meet the plane, ``n·r ≤ 0``) — with a reference normal, beyond the fraction above the
+reference's horizon. Real water lies wholly below the true horizon (0 % for every GT mask
+under its GT plane), so this is the gross failure, a horizon through the water (a normal
+pitched the wrong way: 51 % on our synthetic scenes). It is not the check for a few degrees
+of error (the disagreement check is): a predicted mask's false positives on dry land lie
+above every plausible horizon — on our scenes at most 1.3 % of the water above the GT
+plane's horizon, but on a photo from another renderer a 3 % limit rejected right estimates
+because the mask took a tree line for water (12 % above the reflection's horizon, 6 % above
+the pose net's; findings §12)."""
 
 MAX_DISAGREEMENT_DEG = 11.0
 """Largest angle in degrees between a reflection estimate and the pose network's normal.
@@ -309,7 +314,8 @@ def check_plane_normal(
         mask: ``bool (H, W)`` the photo's water mask (predicted or given).
         K: ``(3, 3)`` intrinsics of the mask's resolution, pixels.
         reference: ``(3,)`` another estimate of the normal (the pose network's), or ``None``
-            to skip the disagreement check.
+            to skip the disagreement check; with one, the horizon check counts only the
+            water above the candidate's horizon beyond that above the reference's.
         max_roll_deg, max_above_horizon, max_disagreement_deg: the limits
             (:data:`MAX_ROLL_DEG`, :data:`MAX_ABOVE_HORIZON`, :data:`MAX_DISAGREEMENT_DEG`).
 
@@ -323,10 +329,15 @@ def check_plane_normal(
     reasons = []
     if abs(roll) > max_roll_deg:
         reasons.append(f"roll: the horizon is rolled {roll:.1f} deg (limit {max_roll_deg:g})")
-    if above > max_above_horizon:
+    # With a reference, only the water the candidate puts above its horizon *beyond* what
+    # the reference puts above its own counts: mask errors (sky or bright walls taken for
+    # water, far above every plausible horizon) are not the candidate's fault.
+    base = 0.0 if reference is None else above_horizon_fraction(reference, mask, K)
+    if above - base > max_above_horizon:
+        versus = "" if reference is None else f", {100 * base:.1f} % under the reference normal"
         reasons.append(
             f"horizon: {100 * above:.1f} % of the water pixels lie at or above the plane's "
-            f"horizon (limit {100 * max_above_horizon:g} %)"
+            f"horizon{versus} (limit {100 * max_above_horizon:g} % more)"
         )
     angle = None
     if reference is not None:

@@ -181,7 +181,9 @@ def _bundle_train_config(init_config: Mapping[str, Any], cfg: AdaptConfig) -> di
     adaptation trained with), with ``predict_level`` as the depth level."""
     train = dict(init_config.get("train_config") or {})
     train.update(supervision="self", pose_supervision="self", pose_source="reflection")
-    train["depth_level"] = cfg.predict_level
+    # a depth config knows no stereo level (a Predictor option): the bundle's "predict"
+    # entry carries predict_level, which Predictor.from_weights reads first
+    train["depth_level"] = "network" if cfg.predict_level == "network" else "photometric"
     return train
 
 
@@ -331,6 +333,7 @@ def adapt(
         "checkpoint": last.name,
         "train_config": _bundle_train_config(init_config, cfg),
         "adapt": {"config": config_to_dict(cfg), "summary": summary},
+        "predict": {"plane": "reflection", "level": cfg.predict_level, "refine": "stereo"},
         "sources": [str(init_path)],
     }
     export_networks(out_dir / "model", networks, extra)

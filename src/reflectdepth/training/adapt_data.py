@@ -132,7 +132,7 @@ def _image_to_network(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return (x[0].clamp(0.0, 1.0) * 255.0).round().to(torch.uint8).numpy()
 
 
-def _stereo_to_network(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+def stereo_to_network(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     """Stereo depth (H, W), 0 = none, down to ``size`` (W, H): the median of each cell's
     matched pixels, 0 where under half of the cell matched (a lone match is not trusted)."""
     h, w = depth.shape
@@ -200,7 +200,7 @@ def prepare_photos(
         coverage = 0.0
         if stereo and pred.plane_source == "reflection":
             found = mirror_stereo_depth(image, pred.mask, K, pred.normal, **(stereo_options or {}))
-            stereo_n = _stereo_to_network(found.depth, size) * (mask_n == 0)
+            stereo_n = stereo_to_network(found.depth, size) * (mask_n == 0)
             coverage = found.coverage
         K_t = torch.as_tensor(np.asarray(K, np.float64))[None]
         K_n = geometry.scale_intrinsics(K_t, net_w / width, net_h / height)[0].numpy()

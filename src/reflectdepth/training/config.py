@@ -25,6 +25,8 @@ from reflectdepth.reflection_level import LEVEL_DOWNSCALE, LEVEL_HYPOTHESES, LEV
 
 LOSS_VARIANTS = ("passim+l1", "ssim+l1", "l1")
 POSE_HEADS = ("free", "mirror")
+#: The depth levels a Predictor offers (reflectdepth.pipeline.LEVEL_SOURCES).
+PREDICT_LEVELS = ("network", "photometric", "stereo")
 CHOICES: dict[str, tuple[str, ...]] = {
     "loss": LOSS_VARIANTS,
     "pose": POSE_HEADS,
@@ -312,9 +314,10 @@ class AdaptConfig(CommonConfig):
     smoothness: float = 1e-3
     min_water_fraction: float = 0.01  # photos with less predicted water are skipped
     max_minutes: float = 25.0  # wall-clock budget of the whole command (prepare + train)
-    # the bundle's default --level: "photometric" (each photo's level from a plane sweep of its
-    # reflection, the best of our recipes on our own scenes, findings §11) or "network"
-    predict_level: str = "photometric"
+    # the bundle's default --level: "stereo" (the median of each photo's reflection stereo
+    # depth; on our own scenes better than the photometric level: findings §12),
+    # "photometric" (a plane sweep of its reflection, findings §11) or "network"
+    predict_level: str = "stereo"
     # CommonConfig defaults for this job
     batch_size: int = 4
     lr: float = 3e-5
@@ -341,10 +344,9 @@ class AdaptConfig(CommonConfig):
             )
         if not self.stereo_max_depth > 1:
             raise UserError(f"config stereo_max_depth={self.stereo_max_depth}: must be > 1")
-        if self.predict_level not in CHOICES["depth_level"]:
+        if self.predict_level not in PREDICT_LEVELS:
             raise UserError(
-                f"config predict_level={self.predict_level!r}: expected one of "
-                f"{CHOICES['depth_level']}"
+                f"config predict_level={self.predict_level!r}: expected one of {PREDICT_LEVELS}"
             )
 
 
