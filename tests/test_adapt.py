@@ -255,8 +255,17 @@ def test_stereo_level_gives_the_dry_depth_the_reflections_level(rendered):
 def test_stereo_refinement_fits_the_photos_own_reflection(rendered):
     scene = rendered
     predictor = Predictor.from_weights(plane="reflection", level="stereo", refine="stereo")
-    pred = predictor.predict(scene.rgb, K=scene.K, refine_steps=4)
-    assert pred.refine_steps == 4 and pred.info["stereo_pixels"] > 100
-    assert pred.info["loss_last"] < pred.info["loss_first"]
+    plain = predictor.predict(scene.rgb, K=scene.K)
+    pred = predictor.predict(scene.rgb, K=scene.K, refine_steps=10)
+    assert pred.refine_steps == 10 and pred.info["stereo_pixels"] > 100
+    assert pred.plane_source == "reflection"
+    stereo = mirror_stereo_depth(scene.rgb, plain.mask, scene.K, plain.normal).depth
+
+    def shape_error(depth):  # the stereo term: median-centred L1 in log depth
+        sel = (stereo > 0) & (depth > 0)
+        g = np.log(depth[sel]) - np.log(stereo[sel])
+        return float(np.mean(np.abs(g - np.median(g))))
+
+    assert shape_error(pred.network_depth) < shape_error(plain.network_depth)
     with pytest.raises(UserError, match="refine must be one of"):
         Predictor.from_weights(refine="bogus")

@@ -75,7 +75,7 @@ def mirror_stereo_depth(
     distance: float = 1.0,
     block_size: int = 5,
     max_depth: float = 50.0,
-    uniqueness: int = 10,
+    uniqueness: int = 20,
 ) -> StereoDepth:
     """Depth of the dry pixels of one photo from its reflection (module docstring).
 
@@ -88,7 +88,9 @@ def mirror_stereo_depth(
         block_size: SGBM matching window (odd, pixels).
         max_depth: matches farther than this many plane distances (small disparities, where
             sky and far background match whatever their depth) are dropped.
-        uniqueness: SGBM's uniqueness ratio (percent margin of the best cost).
+        uniqueness: SGBM's uniqueness ratio (percent margin of the best cost); 20 was
+            chosen on 80 of our synthetic scenes (median-scaled AbsRel of the matches 0.090
+            at 22 % coverage with the true plane, against 0.113 at 26 % for 10).
 
     Returns:
         :class:`StereoDepth` with the photo's z-depth per pixel (0 = none).

@@ -1046,6 +1046,7 @@ class Predictor:
         mode: BatchNorm keeps its training statistics (one image gives poor batch statistics)
         and the refined function is exactly the one used for the final prediction.
         """
+        from reflectdepth.training.adapt_objective import step_range
         from reflectdepth.training.depth import DepthSystem
 
         cfg = self._refine_config()
@@ -1060,13 +1061,8 @@ class Predictor:
         )
         batch = {"image": x_n.clone(), "K": K_n.clone(), "mask": mask_n.clone()}
         losses: list[float] = []
-        iterator: Any = range(steps)
-        if progress:
-            from tqdm import tqdm
-
-            iterator = tqdm(iterator, desc="refine", unit="step", leave=False)
         with torch.inference_mode(False), torch.enable_grad():
-            for step in iterator:
+            for step in step_range(steps, progress):
                 try:
                     loss = system.shared_step(batch)["loss"]
                 except FloatingPointError as exc:

@@ -69,6 +69,15 @@ def adaptation_terms(
     return {"loss": loss, "stereo": stereo, "prior": prior, "smoothness": smooth}
 
 
+def step_range(steps: int, progress: bool, desc: str = "refine") -> Any:
+    """``range(steps)``, behind a transient tqdm bar when ``progress``."""
+    if not progress:
+        return range(steps)
+    from tqdm import tqdm
+
+    return tqdm(range(steps), desc=desc, unit="step", leave=False)
+
+
 def refine_depth_net(
     depth_net: torch.nn.Module,
     batch: Mapping[str, torch.Tensor],
@@ -89,13 +98,8 @@ def refine_depth_net(
             batch["prior"] = net(batch["image"], batch["mask"]).depth.float()
     opt = torch.optim.Adam(net.parameters(), lr=lr)
     losses: list[float] = []
-    iterator: Any = range(steps)
-    if progress:
-        from tqdm import tqdm
-
-        iterator = tqdm(iterator, desc="refine", unit="step", leave=False)
     with torch.inference_mode(False), torch.enable_grad():
-        for _ in iterator:
+        for _ in step_range(steps, progress):
             loss = adaptation_terms(net, batch, cfg)["loss"]
             if not bool(torch.isfinite(loss)):
                 raise FloatingPointError(f"refinement loss is not finite ({loss.item()})")
