@@ -269,3 +269,12 @@ def test_stereo_refinement_fits_the_photos_own_reflection(rendered):
     assert shape_error(pred.network_depth) < shape_error(plain.network_depth)
     with pytest.raises(UserError, match="refine must be one of"):
         Predictor.from_weights(refine="bogus")
+
+
+def test_the_shipped_model_predicts_with_the_reflection_plane_and_stereo_level_by_default():
+    predictor = Predictor.from_weights()
+    assert (predictor.plane, predictor.level, predictor.refine) == (
+        "reflection", "stereo", "photometric",
+    )  # fmt: skip
+    fast = Predictor.from_weights(plane="network", level="network")
+    assert (fast.plane, fast.level) == ("network", "network")
