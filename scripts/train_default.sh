@@ -30,8 +30,15 @@ train train-depth "$RUNS/default_depth" configs/cpu_gt.yaml
 mkdir -p src/reflectdepth/weights
 "$BIN/python" -c "
 from reflectdepth.training.export import merge_exports
-print(merge_exports('src/reflectdepth/weights/default',
+import json, pathlib
+out = merge_exports('src/reflectdepth/weights/default',
                     ['$RUNS/default_seg/model.safetensors', '$RUNS/default_depth/model.safetensors'],
-                    storage_dtype='float16'))
+                    storage_dtype='float16')
+# the shipped prediction defaults: the reflection's plane and stereo level (BENCHMARKS.md)
+meta = pathlib.Path(out).with_suffix('.json')
+config = json.loads(meta.read_text())
+config['predict'] = {'plane': 'reflection', 'level': 'stereo'}
+meta.write_text(json.dumps(config, indent=2) + '\\n')
+print(out)
 "
 "$BIN/reflectdepth" evaluate --data "$DATA" --split test --json "$RUNS/default_eval.json"
