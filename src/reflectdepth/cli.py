@@ -13,9 +13,13 @@ import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from reflectdepth import DEMO_SEED, __version__
 from reflectdepth.errors import UserError
+
+if TYPE_CHECKING:  # the CLI imports the library lazily (start-up time)
+    from reflectdepth.pipeline import IntrinsicsSpec
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -114,6 +118,26 @@ def _model_kwargs(args: argparse.Namespace) -> dict:
     return {**options, "plane": getattr(args, "plane", None), "level": getattr(args, "level", None)}
 
 
+def _add_intrinsics_args(p: argparse.ArgumentParser) -> None:
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("--fov", type=float, metavar="DEG", help="horizontal field of view")
+    group.add_argument(
+        "--intrinsics", metavar="JSON",
+        help='K as [[fx,0,cx],[0,fy,cy],[0,0,1]], {"K": ...} or {"fx","fy","cx","cy"}, '
+        'optionally with "width"/"height" of the image it is for',
+    )  # fmt: skip
+
+
+def _intrinsics_spec(args: argparse.Namespace) -> IntrinsicsSpec | None:
+    """Validate ``--fov`` and read ``--intrinsics`` (an IntrinsicsSpec, or ``None``) before
+    any work starts."""
+    from reflectdepth import pipeline
+
+    if args.fov is not None:
+        pipeline.intrinsics_from_fov(64, 64, args.fov)  # validates the value
+    return pipeline.load_intrinsics(args.intrinsics) if args.intrinsics else None
+
+
 def _add_predict(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "predict",
@@ -136,13 +160,7 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
         "--camera-height", type=float, metavar="M",
         help="camera height above the water in metres: metric depth (scale = h / d)",
     )  # fmt: skip
-    group = p.add_mutually_exclusive_group()
-    group.add_argument("--fov", type=float, metavar="DEG", help="horizontal field of view")
-    group.add_argument(
-        "--intrinsics", metavar="JSON",
-        help='K as [[fx,0,cx],[0,fy,cy],[0,0,1]], {"K": ...} or {"fx","fy","cx","cy"}, '
-        'optionally with "width"/"height" of the image it is for',
-    )  # fmt: skip
+    _add_intrinsics_args(p)
     p.add_argument(
         "--no-exif", action="store_true",
         help="ignore the EXIF 35 mm focal length (used when neither --fov nor --intrinsics)",
@@ -175,9 +193,7 @@ def _run_predict(args: argparse.Namespace) -> int:
     _positive_float("--refine-lr", args.refine_lr)
     if args.ply_stride < 1:
         raise UserError(f"--ply-stride must be >= 1, got {args.ply_stride}")
-    if args.fov is not None:
-        pipeline.intrinsics_from_fov(64, 64, args.fov)  # validates the value
-    spec = pipeline.load_intrinsics(args.intrinsics) if args.intrinsics else None
+    spec = _intrinsics_spec(args)
     if args.mask is not None and not Path(args.mask).exists():
         raise UserError(f"--mask {args.mask}: file not found")
     if args.mask is not None and Path(args.mask).is_file():
@@ -236,16 +252,13 @@ def _add_adapt(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     p.add_argument("--steps", type=int, metavar="N", help="optimisation steps (default 1500)")
     p.add_argument("--resume", action="store_true", help="continue RUN/last.ckpt")
-    group = p.add_mutually_exclusive_group()
-    group.add_argument("--fov", type=float, metavar="DEG", help="horizontal field of view")
-    group.add_argument("--intrinsics", metavar="JSON", help="K for every photo (as predict)")
+    _add_intrinsics_args(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides")
     p.set_defaults(func=_run_adapt)
 
 
 def _run_adapt(args: argparse.Namespace) -> int:
-    from reflectdepth import pipeline
     from reflectdepth.training.adapt import adapt
 
     overrides = list(args.overrides)
@@ -256,9 +269,7 @@ def _run_adapt(args: argparse.Namespace) -> int:
         if args.steps < 1:
             raise UserError(f"--steps must be >= 1, got {args.steps}")
         overrides.append(f"max_steps={args.steps}")
-    if args.fov is not None:
-        pipeline.intrinsics_from_fov(64, 64, args.fov)  # validates the value
-    spec = pipeline.load_intrinsics(args.intrinsics) if args.intrinsics else None
+    spec = _intrinsics_spec(args)
 
     def warn(name: str, reason: str) -> None:
         print(f"reflectdepth adapt: warning: skipped {name}: {reason}", file=sys.stderr)

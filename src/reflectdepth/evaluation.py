@@ -56,7 +56,7 @@ from reflectdepth.metrics import (
     SegmentationAccumulator,
     segmentation_metrics,
 )
-from reflectdepth.pipeline import Prediction, default_intrinsics
+from reflectdepth.pipeline import Prediction, default_intrinsics, image_to_uint8
 
 PathLike = str | os.PathLike
 REGIONS = ("entire", "non_reflective", "water")
@@ -242,12 +242,6 @@ def _record(
         gt_normal = sample["plane_normal"].double().numpy()
         record["plane_normal_error_deg"] = normal_angle_deg(np.asarray(pred.normal), gt_normal)
     return record
-
-
-def image_to_uint8(image: torch.Tensor) -> np.ndarray:
-    """Dataset image ``(3, H, W)`` in [0, 1] → ``uint8 (H, W, 3)`` (exact for 8-bit files)."""
-    arr = image.permute(1, 2, 0).numpy() * 255.0
-    return np.clip(np.rint(arr), 0, 255).astype(np.uint8)
 
 
 def _depth_tensor(pred: Prediction, gt: torch.Tensor) -> torch.Tensor:
@@ -452,10 +446,15 @@ def write_results(path: PathLike, result: Mapping[str, Any]) -> Path:
     """Write the evaluation result as JSON (atomically; NaN as ``null``)."""
     from reflectdepth import io
 
+    return io.write_json(_with_parent(path), result)
+
+
+def _with_parent(path: PathLike) -> Path:
+    """``path`` as a Path, its parent folder created when missing."""
     path = Path(path)
     if path.parent and not path.parent.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
-    return io.write_json(path, result)
+    return path
 
 
 def write_per_image_csv(path: PathLike, records: Sequence[Mapping[str, Any]]) -> Path:
@@ -463,9 +462,7 @@ def write_per_image_csv(path: PathLike, records: Sequence[Mapping[str, Any]]) ->
     :data:`PER_IMAGE_COLUMNS`, then one line per record; NaN as an empty cell."""
     from reflectdepth import io
 
-    path = Path(path)
-    if path.parent and not path.parent.exists():
-        path.parent.mkdir(parents=True, exist_ok=True)
+    path = _with_parent(path)
 
     def cell(value: Any) -> Any:
         return "" if isinstance(value, float) and not math.isfinite(value) else value

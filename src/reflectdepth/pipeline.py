@@ -332,7 +332,7 @@ class Prediction:
 # the predictor
 
 
-def _as_rgb_uint8(image: Any, where: str) -> np.ndarray:
+def _asimage_to_uint8(image: Any, where: str) -> np.ndarray:
     """``uint8 (H, W, 3)`` from an array (gray, RGBA and 16-bit accepted)."""
     arr = np.asarray(image)
     if arr.ndim == 2:
@@ -677,7 +677,7 @@ class Predictor:
     def _load(self, image: np.ndarray | PathLike) -> tuple[np.ndarray, str]:
         if isinstance(image, str | os.PathLike):
             return io.read_image(image), str(image)
-        return _as_rgb_uint8(image, "image"), "image"
+        return _asimage_to_uint8(image, "image"), "image"
 
     def _inputs(
         self,
@@ -830,12 +830,18 @@ class Predictor:
                     checks[i] += _network_checks(normal[i], mask[i, 0], K[i])
             levels = [self.level] * b
             if self.level in ("photometric", "stereo"):
-                mask_small = F.interpolate(mask.float(), size=x_n.shape[-2:], mode="area") > 0.5
-                factors = self._level_factors(x_n, mask_small, K_n, normal, distance, depth_n)
+                factors = torch.ones_like(depth_n[:, :1, :1, :1])
+                sweep = list(range(b))  # the images that take the photometric level
                 if self.level == "stereo":
-                    factors, levels = self._stereo_level_factors(
-                        x, mask, K, normal, distance, depth_n, sources, factors
+                    sweep = self._stereo_level_factors(
+                        x, mask, K, normal, distance, depth_n, sources, factors, levels
                     )
+                if sweep:
+                    mask_small = F.interpolate(mask.float(), size=x_n.shape[-2:], mode="area")
+                    factors[sweep] = self._level_factors(
+                        x_n[sweep], mask_small[sweep] > 0.5, K_n[sweep], normal[sweep],
+                        distance[sweep], depth_n[sweep],
+                    )  # fmt: skip
                 depth_n = depth_n * factors
             depth = F.interpolate(depth_n, size=(h, w), mode="bilinear", align_corners=False)
             completed = geometry.complete_with_plane(
@@ -884,33 +890,36 @@ class Predictor:
         distance: torch.Tensor,
         depth_n: torch.Tensor,
         sources: Sequence[str],
-        fallback: torch.Tensor,
-    ) -> tuple[torch.Tensor, list[str]]:
-        """``level="stereo"``: per image the factor ``(B, 1, 1, 1)`` that gives the network
-        depth ``depth_n`` (B, 1, h, w) the level of the reflection's stereo depth of the dry
-        pixels (:func:`~reflectdepth.mirror_stereo.mirror_stereo_depth` on the input image
-        ``x`` (B, 3, H, W) with ``mask`` (B, 1, H, W) and ``K``, through the plane ``normal``
-        at ``distance``), where the normal came from the reflection (or was given) and at
-        least 50 pixels matched; elsewhere ``fallback`` (the photometric level). Returns the
-        factors and each image's level source (``"stereo"`` or ``"photometric"``)."""
+        factors: torch.Tensor,
+        levels: list[str],
+    ) -> list[int]:
+        """``level="stereo"``: put in ``factors[i]`` (B, 1, 1, 1) the factor that gives the
+        network depth ``depth_n`` (B, 1, h, w) the level of the reflection's stereo depth of
+        the dry pixels (:func:`~reflectdepth.mirror_stereo.mirror_stereo_depth` on the input
+        image ``x`` (B, 3, H, W) with ``mask`` (B, 1, H, W) and ``K``, through the plane
+        ``normal`` at ``distance``), where the normal came from the reflection (or was
+        given) and at least 50 pixels matched, and set ``levels[i] = "stereo"``. Returns the
+        other images' indices: they take the photometric level (``levels[i]`` set so)."""
         from reflectdepth.mirror_stereo import mirror_stereo_depth, stereo_level_factor
 
-        factors, levels = fallback.clone(), ["photometric"] * len(sources)
         h, w = x.shape[-2:]
         depth = F.interpolate(depth_n, size=(h, w), mode="bilinear", align_corners=False)
+        sweep = []
         for i, source in enumerate(sources):
-            if source not in ("reflection", "given"):
-                continue
-            rgb = (x[i].permute(1, 2, 0).cpu().numpy() * 255.0).round().astype(np.uint8)
-            stereo = mirror_stereo_depth(
-                rgb, mask[i, 0].cpu().numpy(), K[i].double().cpu().numpy(),
-                normal[i].double().cpu().numpy(), distance=float(distance[i]),
-            ).depth  # fmt: skip
-            factor = stereo_level_factor(depth[i, 0].float().cpu().numpy(), stereo)
-            if factor is not None:
+            factor = None
+            if source in ("reflection", "given"):
+                stereo = mirror_stereo_depth(
+                    image_to_uint8(x[i]), mask[i, 0].cpu().numpy(), K[i].double().cpu().numpy(),
+                    normal[i].double().cpu().numpy(), distance=float(distance[i]),
+                ).depth  # fmt: skip
+                factor = stereo_level_factor(depth[i, 0].float().cpu().numpy(), stereo)
+            if factor is None:
+                sweep.append(i)
+                levels[i] = "photometric"
+            else:
                 factors[i] = factor
                 levels[i] = "stereo"
-        return factors, levels
+        return sweep
 
     def _reflection_normal(
         self, x: torch.Tensor, mask: torch.Tensor, K: torch.Tensor, normal: torch.Tensor, i: int
@@ -922,7 +931,7 @@ class Predictor:
         estimate (:attr:`Prediction.rejected_normal`)."""
         from reflectdepth.reflection_plane import check_plane_normal, estimate_plane_normal
 
-        rgb = (x.permute(1, 2, 0).cpu().numpy() * 255.0).round().astype(np.uint8)
+        rgb = image_to_uint8(x)
         mask_np, K_np = mask.cpu().numpy(), K.double().cpu().numpy()
         estimate = estimate_plane_normal(rgb, mask_np, K_np)
         if estimate.normal is None:
@@ -1086,6 +1095,13 @@ def _check_heights(heights: Sequence[float | None]) -> None:
     for hgt in heights:
         if hgt is not None and not (math.isfinite(hgt) and hgt > 0):
             raise UserError(f"camera height must be a positive number of metres, got {hgt}")
+
+
+def image_to_uint8(image: torch.Tensor) -> np.ndarray:
+    """Image ``(3, H, W)`` in [0, 1] (any device) → ``uint8 (H, W, 3)`` (exact for 8-bit
+    files)."""
+    arr = image.detach().permute(1, 2, 0).float().cpu().numpy() * 255.0
+    return np.clip(np.rint(arr), 0, 255).astype(np.uint8)
 
 
 def _network_checks(normal: torch.Tensor, mask: torch.Tensor, K: torch.Tensor) -> list[str]:

@@ -33,7 +33,6 @@ The run folder::
 from __future__ import annotations
 
 import datetime
-import logging
 import os
 import time
 from collections.abc import Callable, Iterable, Mapping
@@ -49,10 +48,14 @@ from reflectdepth.data.augment import photometric_augment
 from reflectdepth.errors import UserError
 from reflectdepth.training.adapt_data import PreparedPhotos, find_photos, prepare_photos
 from reflectdepth.training.adapt_objective import adaptation_terms
-from reflectdepth.training.config import AdaptConfig, config_to_dict, load_config, write_config
+from reflectdepth.training.config import (
+    AdaptConfig,
+    config_to_dict,
+    load_config,
+    parse_overrides,
+    write_config,
+)
 from reflectdepth.training.run import LastCheckpoint, build_loggers, resolve_precision
-
-log = logging.getLogger(__name__)
 
 PREPARED_NAME = "prepared.safetensors"
 
@@ -216,7 +219,7 @@ def adapt(
     started = time.monotonic()
     out_dir = Path(out_dir)
     last = out_dir / "last.ckpt"
-    overrides = dict(_overrides(overrides))
+    overrides = parse_overrides(overrides)
     if init is not None:
         overrides["init_weights"] = str(init)
     if resume:
@@ -242,7 +245,7 @@ def adapt(
     if len(size) != 2:
         raise UserError(f"--init {init_path}: no input_size; set size=WxH")
     network_size = (int(size[0]), int(size[1]))
-    photos = find_photos(photos_dir, fov, intrinsics)
+    photos = find_photos(photos_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     write_config(cfg, out_dir / "config.yaml")
     prepared_path = out_dir / PREPARED_NAME
@@ -339,12 +342,6 @@ def adapt(
     export_networks(out_dir / "model", networks, extra)
     io.write_json(out_dir / "summary.json", summary)
     return summary
-
-
-def _overrides(overrides: Mapping[str, Any] | Iterable[str] | None) -> dict[str, Any]:
-    from reflectdepth.training.config import parse_overrides
-
-    return parse_overrides(overrides)
 
 
 __all__ = ["AdaptSystem", "PreparedDataset", "adapt"]

@@ -94,13 +94,10 @@ class PreparedPhotos:
         return cls(load_file(str(path)), list(meta["names"]), skipped, list(meta["info"]))
 
 
-def find_photos(
-    root: str | Path,
-    fov: float | None = None,
-    intrinsics: IntrinsicsSpec | None = None,
-) -> list[Photo]:
-    """The photos of ``root`` (module docstring). Raises :class:`UserError` for a missing or
-    empty folder."""
+def find_photos(root: str | Path) -> list[Photo]:
+    """The photos of ``root`` (module docstring), with the ``K`` of ``cameras.json`` where it
+    names them (the others' ``K`` is resolved when :func:`prepare_photos` reads them).
+    Raises :class:`UserError` for a missing or empty folder."""
     root = Path(root)
     if not root.is_dir():
         raise UserError(f"{root}: photo folder not found")
@@ -133,8 +130,9 @@ def _image_to_network(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 
 
 def stereo_to_network(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """Stereo depth (H, W), 0 = none, down to ``size`` (W, H): the median of each cell's
-    matched pixels, 0 where under half of the cell matched (a lone match is not trusted)."""
+    """Stereo depth (H, W), 0 = none, down to ``size`` (W, H): the geometric mean of each
+    cell's matched pixels, 0 where under half of the cell matched (a lone match is not
+    trusted)."""
     h, w = depth.shape
     net_w, net_h = size
     if (w, h) == (net_w, net_h):
