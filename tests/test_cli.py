@@ -46,6 +46,35 @@ def test_parser_rejects_bad_size():
         build_parser().parse_args(["synth", "x", "--num", "1", "--size", "12by4"])
 
 
+def test_synth_generator_version_reaches_the_dataset(tmp_path):
+    from reflectdepth.data.synth import render_scene, scene_seed
+
+    assert (
+        main(
+            [
+                "synth",
+                str(tmp_path / "v2"),
+                "--num",
+                "2",
+                "--size",
+                "64x32",
+                "--generator",
+                "2",
+                "--workers",
+                "1",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
+    marker = json.loads((tmp_path / "v2" / "synth.json").read_text())
+    assert marker["generator_version"] == 2 and marker["complete"]
+    rgb = np.asarray(Image.open(tmp_path / "v2" / "rgb" / "scene_000001.png"))
+    assert np.array_equal(rgb, render_scene(scene_seed(0, 1), 64, 32, generator=2).rgb)
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["synth", "x", "--num", "1", "--generator", "3"])
+
+
 # ------------------------------------------------------------------------------ predict
 
 W, H = 96, 64

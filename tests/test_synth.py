@@ -23,6 +23,7 @@ import torch
 
 from reflectdepth.data.synth import (
     FAMILIES,
+    FAMILIES_V2,
     render_scene,
     scene_name,
     scene_seed,
@@ -73,9 +74,11 @@ def test_scene_seeds_are_distinct_and_stable():
     assert scene_seed(3, 5) == scene_seed(3, 5)
 
 
-@pytest.mark.parametrize("family", FAMILIES)
-def test_ground_truth_follows_design_geometry(family):
-    s = render_scene(11, 128, 64, family=family)
+@pytest.mark.parametrize(
+    ("family", "generator"), [(f, 1) for f in FAMILIES] + [(f, 2) for f in FAMILIES_V2]
+)
+def test_ground_truth_follows_design_geometry(family, generator):
+    s = render_scene(11, 128, 64, generator=generator, family=family)
     h, w = s.depth.shape
     assert s.rgb.shape == (h, w, 3) and s.rgb.dtype == np.uint8
     assert s.depth.dtype == np.float32 and s.mask.dtype == bool
@@ -179,6 +182,72 @@ def test_ripples_move_the_reflection_but_not_the_ground_truth():
 def test_rejects_unknown_family():
     with pytest.raises(ValueError, match="family"):
         render_scene(0, 64, 32, family="ocean")
+    with pytest.raises(ValueError, match="generator version 1"):
+        render_scene(0, 64, 32, family="canal")  # version 2's family
+    with pytest.raises(ValueError, match="generator"):
+        render_scene(0, 64, 32, generator=3)
+
+
+# sha256 (first 16 hex digits) of rgb + depth + mask bytes of render_scene(3, 96, 48,
+# family=F), computed with the generator of commit 2db492f (before version 2 existed)
+V1_SCENES = {
+    "lake": "60eb4657b5252774",
+    "town": "b8c4101f04e061c6",
+    "pond": "a39d3fc39934a681",
+    "river": "1802cf7747b1a9b5",
+}
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_generator_version_1_renders_the_scenes_it_always_rendered(family):
+    """Every accuracy figure up to December 2026 was measured on version 1's scenes; the
+    default stays version 1 and its scenes stay bit-identical (same draws, same pixels)."""
+    import hashlib
+
+    s = render_scene(3, 96, 48, family=family)
+    digest = hashlib.sha256(s.rgb.tobytes() + s.depth.tobytes() + s.mask.tobytes())
+    assert digest.hexdigest()[:16] == V1_SCENES[family]
+    explicit = render_scene(3, 96, 48, generator=1, family=family)
+    assert np.array_equal(explicit.rgb, s.rgb)
+
+
+def test_generator_version_2_draws_its_own_scenes_with_the_new_structures():
+    from reflectdepth.data.synth.primitives import Box
+    from reflectdepth.data.synth.scenes import build_scene
+
+    families = {render_scene(i, 64, 32, generator=2).family for i in range(30)}
+    assert families == set(FAMILIES_V2)
+    assert not np.array_equal(
+        render_scene(3, 96, 48, family="town").rgb,
+        render_scene(3, 96, 48, generator=2, family="town").rgb,
+    )
+    # a canal is lined with buildings on both banks; towns grow taller
+    canal = build_scene(np.random.default_rng(4), 64, 32, 2, family="canal")
+    boxes = [p for p in canal.prims if isinstance(p, Box)]
+    xs = np.array([p.centre[0] for p in boxes])
+    assert (xs < -5).sum() >= 3 and (xs > 5).sum() >= 3
+
+    def tallest(version: int) -> float:  # metres above the water of the highest box top
+        tops = []
+        for seed in range(6):
+            scene = build_scene(np.random.default_rng(seed), 64, 32, version, family="town")
+            h = scene.camera.height_m
+            tops += [h - (2 * p.centre[1] - p.y_base) for p in scene.prims if isinstance(p, Box)]
+        return max(tops)
+
+    assert tallest(1) < 5 * 3.4 + 3 < tallest(2)  # version 1: at most 5 floors (+ quay)
+
+
+def test_canal_reflection_is_consistent_with_its_ground_truth():
+    """Version 2's structures keep the ground truth exact: warping the canal's reflection
+    with the GT depth and mirror pose reproduces the real view; wrong planes do not."""
+    s = render_scene(
+        41, 384, 192, generator=2, family="canal", ripple=0.0, camera_height=2.0, pitch_deg=-2.0
+    )
+    true = reflection_scores(s)
+    assert true["passim_aware"] > 0.85, true
+    assert true["passim_valid"] > reflection_scores(s, 0.7)["passim_valid"] + 0.2
+    assert true["passim_valid"] > reflection_scores(s, 1.4)["passim_valid"] + 0.2
 
 
 # ----------------------------------------------------------------------------- datasets
@@ -279,8 +348,9 @@ def test_every_primitive_lies_inside_its_bounding_sphere():
 
     rng = np.random.default_rng(0)
     checked = 0
-    for i, family in enumerate(FAMILIES):
-        scene = build_scene(np.random.default_rng(i), 64, 32, family=family)
+    kinds = [(f, 1) for f in FAMILIES] + [("canal", 2), ("town", 2), ("river", 2)]
+    for i, (family, version) in enumerate(kinds):
+        scene = build_scene(np.random.default_rng(i), 64, 32, version, family=family)
         for prim in scene.prims:
             # rays from a shell around the bound, aimed at random points inside it
             n = 400

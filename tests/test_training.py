@@ -698,7 +698,7 @@ def test_entry_points_write_config_checkpoints_and_exports(dataset, tmp_path):
 
 
 def test_init_weights_starts_from_an_export_and_rejects_a_mismatch(tiny_model, tmp_path):
-    from reflectdepth.training.export import load_networks
+    from reflectdepth.training.export import export_networks, load_networks
 
     nets, _ = load_networks(tiny_model)
     overrides = {**SMALL, "width": 4, "init_weights": str(tiny_model)}
@@ -708,6 +708,16 @@ def test_init_weights_starts_from_an_export_and_rejects_a_mismatch(tiny_model, t
             assert torch.equal(net.state_dict()[key], value), (name, key)
     with pytest.raises(UserError, match="init_weights: .*depth network does not match"):
         DepthSystem(load_config("depth", overrides={**overrides, "width": 8}))
+    seg = SegmentationSystem(load_config("segmentation", overrides=overrides))
+    for key, value in nets["segmentation"].state_dict().items():
+        assert torch.equal(seg.net.state_dict()[key], value), key
+    with pytest.raises(UserError, match="init_weights: .*segmentation network does not match"):
+        SegmentationSystem(load_config("segmentation", overrides={**overrides, "width": 8}))
+    depth_only = export_networks(tmp_path / "depth_only", {"depth": nets["depth"]}, {})
+    with pytest.raises(UserError, match="holds no segmentation network"):
+        SegmentationSystem(
+            load_config("segmentation", overrides={**overrides, "init_weights": str(depth_only)})
+        )
 
 
 # ----------------------------------------------------------------------------- augmentation

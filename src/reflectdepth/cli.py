@@ -43,6 +43,15 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--test-fraction", type=float, default=0.2, help="fraction of scenes in splits/test.txt"
     )
+    p.add_argument(
+        "--generator",
+        type=int,
+        choices=(1, 2),
+        default=1,
+        help="generator version: 1 = the scenes of every figure up to December 2026 "
+        "(default, bit-identical), 2 = more varied content (canals, taller towns, bridges, "
+        "boats, more trees, mountains)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_synth)
 
@@ -62,6 +71,7 @@ def _run_synth(args: argparse.Namespace) -> int:
         workers=args.workers,
         progress=not args.no_progress,
         test_fraction=args.test_fraction,
+        generator=args.generator,
     )
     print(f"wrote {args.num} scenes to {out}")
     return 0

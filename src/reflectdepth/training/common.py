@@ -31,6 +31,30 @@ def build_adam(params: Iterable[torch.nn.Parameter], cfg: Any) -> Any:
     return opt
 
 
+def load_init_weights(path: str, targets: Mapping[str, torch.nn.Module | None], need: str) -> None:
+    """``init_weights``: copy an export's networks (``"segmentation"``, ``"depth"``,
+    ``"pose"``) into the ``targets`` of the same names (``None`` targets and networks the
+    export lacks are skipped; the export must hold ``need``). Architectures must match the
+    config's (width, pose head...); a mismatch is a :class:`UserError` naming the file."""
+    from reflectdepth.errors import UserError
+    from reflectdepth.training.export import load_networks
+
+    nets, _ = load_networks(path)
+    if need not in nets:
+        raise UserError(f"init_weights: {path} holds no {need} network")
+    for name, net in targets.items():
+        if net is None or name not in nets:
+            continue
+        try:
+            net.load_state_dict(nets[name].state_dict(), strict=True)
+        except RuntimeError as exc:
+            first = str(exc).strip().splitlines()[0]
+            raise UserError(
+                f"init_weights: {path}: its {name} network does not match this config "
+                f"(width, pose head, ...): {first}"
+            ) from None
+
+
 def network_input(batch: Mapping[str, Any]) -> torch.Tensor:
     """The image the networks see, ``(B, 3, H, W)``: the photometric variant ``"image_aug"``
     when the dataset made one (``photometric_aug > 0``), else ``"image"``. Losses that

@@ -188,6 +188,9 @@ class SegConfig(CommonConfig):
 
     dice_eps: float = 1.0
     threshold: float = 0.5  # probability above which a pixel is water (metrics, masks)
+    # start from an exported model's segmentation network (fine-tuning), e.g. the shipped
+    # src/reflectdepth/weights/default.safetensors
+    init_weights: str | None = None
 
 
 @dataclasses.dataclass

@@ -62,6 +62,7 @@ from reflectdepth.reflection_level import (
 )
 from reflectdepth.training.common import (
     check_finite,
+    load_init_weights,
     log_images,
     network_input,
     reduce_depth_accumulator,
@@ -153,7 +154,9 @@ class DepthSystem(pl.LightningModule):
                 pretrained_path=config.pretrained_path,
             )
         if config.init_weights:
-            self._load_init_weights(str(config.init_weights))
+            load_init_weights(
+                str(config.init_weights), {"depth": self.depth_net, "pose": self.pose_net}, "depth"
+            )
         self.seg_net = None
         if config.mask_source == "predicted":
             self.seg_net = load_segmentation_net(str(config.seg_weights))
@@ -167,30 +170,6 @@ class DepthSystem(pl.LightningModule):
         }
 
     # ------------------------------------------------------------------ model
-
-    def _load_init_weights(self, path: str) -> None:
-        """``init_weights``: copy an export's depth (and pose) weights into this system.
-
-        The export's networks must have this config's architecture (width, pose head...); a
-        mismatch is a :class:`UserError` naming the file.
-        """
-        from reflectdepth.training.export import load_networks
-
-        nets, _ = load_networks(path)
-        targets = {"depth": self.depth_net, "pose": self.pose_net}
-        if "depth" not in nets:
-            raise UserError(f"init_weights: {path} holds no depth network")
-        for name, net in targets.items():
-            if net is None or name not in nets:
-                continue
-            try:
-                net.load_state_dict(nets[name].state_dict(), strict=True)
-            except RuntimeError as exc:
-                first = str(exc).strip().splitlines()[0]
-                raise UserError(
-                    f"init_weights: {path}: its {name} network does not match this config "
-                    f"(width, pose head, ...): {first}"
-                ) from None
 
     def train(self, mode: bool = True) -> DepthSystem:
         super().train(mode)

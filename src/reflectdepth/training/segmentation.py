@@ -21,6 +21,7 @@ from reflectdepth.networks import SegmentationNet
 from reflectdepth.training.common import (
     build_adam,
     check_finite,
+    load_init_weights,
     log_images,
     network_input,
     reduce_segmentation_accumulator,
@@ -47,6 +48,8 @@ class SegmentationSystem(pl.LightningModule):
         self.cfg = config
         self.save_hyperparameters({"config": config_to_dict(config)})
         self.net = SegmentationNet(width=config.width, up_mode=config.up_mode)
+        if config.init_weights:
+            load_init_weights(str(config.init_weights), {"segmentation": self.net}, "segmentation")
         self.val_metrics = SegmentationAccumulator(threshold=config.threshold)
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:

@@ -14,15 +14,25 @@ Entry points:
 
 Modules: ``noise`` (band-limited noise via ``cv2.remap``), ``camera``, ``primitives`` and
 ``terrain`` (ray intersection), ``tracer`` (culling, closest/any hit), ``materials``, ``sky``,
-``scenes`` (families and layout), ``render`` (shading, water, tone mapping), ``generate``,
+``scenes`` (families and layout), ``structures`` (version 2's canals, bridges and boats),
+``render`` (shading, water, tone mapping), ``generate``,
 ``writer``, ``contact_sheet``, ``check`` (the ground-truth self-check of a scene).
 """
 
-from reflectdepth.data.synth.generate import FAMILIES, SynthScene, render_scene, scene_seed
+from reflectdepth.data.synth.generate import (
+    FAMILIES,
+    FAMILIES_V2,
+    GENERATOR_VERSIONS,
+    SynthScene,
+    render_scene,
+    scene_seed,
+)
 from reflectdepth.data.synth.writer import MIN_SIZE, scene_name, split_names, write_dataset
 
 __all__ = [
     "FAMILIES",
+    "FAMILIES_V2",
+    "GENERATOR_VERSIONS",
     "MIN_SIZE",
     "SynthScene",
     "render_scene",

@@ -8,9 +8,17 @@ from typing import Any
 import numpy as np
 
 from reflectdepth.data.synth.render import render
-from reflectdepth.data.synth.scenes import FAMILIES, build_scene
+from reflectdepth.data.synth.scenes import FAMILIES, FAMILIES_V2, GENERATOR_VERSIONS, build_scene
 
-__all__ = ["FAMILIES", "OPTIONS", "SynthScene", "render_scene", "scene_seed"]
+__all__ = [
+    "FAMILIES",
+    "FAMILIES_V2",
+    "GENERATOR_VERSIONS",
+    "OPTIONS",
+    "SynthScene",
+    "render_scene",
+    "scene_seed",
+]
 
 OPTIONS = frozenset(
     {
@@ -107,13 +115,19 @@ def scene_seed(seed: int, index: int) -> int:
     return int(state >> np.uint64(1))
 
 
-def render_scene(seed: int, width: int, height: int, **options: Any) -> SynthScene:
+def render_scene(
+    seed: int, width: int, height: int, generator: int = 1, **options: Any
+) -> SynthScene:
     """Draw and render one synthetic water scene; the same arguments give identical arrays.
 
     Args:
         seed: any non-negative int; fixes every random choice.
         width, height: image size in pixels.
-        **options: override random choices: ``family`` (one of ``FAMILIES``),
+        generator: generator version (``GENERATOR_VERSIONS``): 1 (the default) renders the
+            scenes every figure up to December 2026 was measured on, bit-identically; 2 adds
+            the ``canal`` family, taller towns, bridges, boats, more trees and mountains.
+        **options: override random choices: ``family`` (one of ``FAMILIES``, or
+            ``FAMILIES_V2`` for version 2),
             ``camera_height`` (m), ``pitch_deg``, ``roll_deg``, ``yaw_deg``, ``hfov_deg``,
             ``ripple`` (normal tilt std in radians; 0 = calm), ``sunny`` (bool),
             ``coverage`` (target water fraction), and the render switches ``antialias``
@@ -136,6 +150,8 @@ def render_scene(seed: int, width: int, height: int, **options: Any) -> SynthSce
         raise ValueError(f"width and height must be positive, got {width}x{height}")
     if options.get("camera_height") is not None and not options["camera_height"] > 0:
         raise ValueError(f"camera_height must be > 0 m, got {options['camera_height']}")
+    if generator not in GENERATOR_VERSIONS:
+        raise ValueError(f"generator must be one of {GENERATOR_VERSIONS}, got {generator!r}")
     if options.get("hfov_deg") is not None and not 0 < options["hfov_deg"] < 180:
         raise ValueError(f"hfov_deg must be in (0, 180), got {options['hfov_deg']}")
     options = dict(options)
@@ -143,7 +159,7 @@ def render_scene(seed: int, width: int, height: int, **options: Any) -> SynthSce
     shadows = bool(options.pop("shadows", True))
     blur = float(options.pop("blur", 0.6))
     rng = np.random.default_rng(np.random.SeedSequence(int(seed)))
-    scene = build_scene(rng, width, height, **options)
+    scene = build_scene(rng, width, height, generator, **options)
     rgb, depth, mask, info = render(scene, rng, antialias=antialias, shadows=shadows, blur=blur)
     cam = scene.camera
     info.update(scene.info)

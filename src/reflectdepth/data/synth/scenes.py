@@ -10,6 +10,13 @@ Families (``FAMILIES``):
 * ``pond`` — a small pond (shore at 10–35 m) seen from low down, rocks in and around the
   water, trees, a fence.
 * ``river`` — a river running away from the camera between wooded banks, to a bend.
+* ``canal`` (generator version 2 only) — a straight-ish canal between stone quays lined with
+  2-10 storey buildings on both banks and across its end, often a bridge, boats, trees.
+
+Generator versions (``GENERATOR_VERSIONS``): 1 is the generator every figure up to
+December 2026 was measured on (its scenes stay bit-identical); 2 adds the canal family,
+taller towns with a second row of buildings behind the first, bridges over rivers, boats,
+twice as many trees along lakes and rivers, and higher hills (mountains) behind lakes.
 
 Water covers a target fraction of the image (20–60 %): the far shore's distance is solved
 from the camera's height, pitch and field of view. Everything solid lies within
@@ -24,7 +31,7 @@ import cv2
 import numpy as np
 
 from reflectdepth.data.synth import materials as mat
-from reflectdepth.data.synth import noise
+from reflectdepth.data.synth import noise, structures
 from reflectdepth.data.synth.camera import Camera, intrinsics, rotation_heading_from_camera
 from reflectdepth.data.synth.primitives import (
     Box,
@@ -41,6 +48,10 @@ from reflectdepth.data.synth.sky import Sky
 from reflectdepth.data.synth.terrain import Terrain
 
 FAMILIES = ("lake", "town", "pond", "river")
+"""The families of generator version 1."""
+FAMILIES_V2 = (*FAMILIES, "canal")
+"""The families of generator version 2."""
+GENERATOR_VERSIONS = (1, 2)
 R_MAX = 105.0
 """Horizontal reach of the scene (metres); with heights below ~40 m every depth is < 120 m."""
 GRID_RES = 0.5
@@ -166,14 +177,8 @@ WOODS = [(0.16, 0.12, 0.08), (0.1, 0.075, 0.05), (0.22, 0.2, 0.17), (0.07, 0.05,
 BARKS = [(0.07, 0.05, 0.035), (0.1, 0.09, 0.08), (0.05, 0.04, 0.03), (0.25, 0.24, 0.22)]
 
 
-def _choice(rng: np.random.Generator, items):
-    return items[int(rng.integers(len(items)))]
-
-
-def _jitter(rng, colour, amount=0.12) -> tuple:
-    """Vary a colour's brightness by ~``amount`` (log scale) and its hue by a third of it."""
-    c = np.asarray(colour) * np.exp(rng.normal(0, amount) + rng.normal(0, amount / 3, 3))
-    return tuple(float(v) for v in np.clip(c, 0, 0.9))
+_choice = structures.choice
+_jitter = structures.jitter
 
 
 # ----------------------------------------------------------------------------- builder
@@ -408,13 +413,14 @@ def _forest(rng, family, s, X, Z, heights, seed):
     """Woodland as a canopy layer on the heightfield: patches (fractal noise) of ground a
     little behind the shore get a 5-16 m canopy of clumpy crowns. Returns the forest weight
     grid (0..1, for the material) and the heights with the canopy added."""
-    level = {
+    levels = {  # all four are drawn, whichever the family (version 1's draws)
         "lake": rng.uniform(-0.8, 0.4),
         "river": rng.uniform(-0.8, 0.3),
         "pond": rng.uniform(-0.4, 0.8),
         "town": rng.uniform(0.6, 1.2),
-    }[family]
-    gap = rng.uniform(1.0, 8.0) if family != "town" else 25.0
+    }
+    level = levels["town" if family == "canal" else family]
+    gap = rng.uniform(1.0, 8.0) if family not in ("town", "canal") else 25.0
     patches = noise.fbm(X / 45 + seed, Z / 45, 3, offset=3.3, fields=1)[:, 0].reshape(X.shape)
     edge = noise.fbm(X / 6 - seed, Z / 6, 2, offset=4.1, fields=1)[:, 0].reshape(X.shape)
     fw = (patches + 0.25 * edge > level) & (s + 2.0 * edge > gap) & (heights > 0.2)
@@ -461,9 +467,13 @@ def _view_points(rng, n, hfov_deg, r_lo, r_hi):
 
 
 def _family_camera(family: str, rng) -> float:
-    lo, hi = {"lake": (2.0, 15.0), "town": (2.0, 12.0), "pond": (1.5, 4.0), "river": (1.5, 8.0)}[
-        family
-    ]
+    lo, hi = {
+        "lake": (2.0, 15.0),
+        "town": (2.0, 12.0),
+        "pond": (1.5, 4.0),
+        "river": (1.5, 8.0),
+        "canal": (1.5, 12.0),
+    }[family]
     return float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
 
 
@@ -474,7 +484,7 @@ def _azimuth_noise(az, freq, seed):
     )
 
 
-def _lake(b: _Builder, rng, X, Z, d0, hfov, season, seed):
+def _lake(b: _Builder, rng, X, Z, d0, hfov, season, seed, version=1):
     az = np.arctan2(X, Z)
     wobble = _azimuth_noise(az, rng.uniform(1.5, 3.0), seed)
     side = rng.uniform(-0.35, 0.35)
@@ -487,7 +497,7 @@ def _lake(b: _Builder, rng, X, Z, d0, hfov, season, seed):
         Z,
         rng.uniform(0.5, 2.5),
         rng.uniform(2, 8),
-        rng.uniform(5, 28),
+        rng.uniform(5, 28 if version == 1 else 40),  # version 2: mountains as well
         rng.uniform(8, 35),
         rng.uniform(15, 40),
         seed,
@@ -531,9 +541,13 @@ def _river(b, rng, X, Z, d0, hfov, season, seed):
     width = rng.uniform(14, 45)
     amp = rng.uniform(0, 10)
     phase = rng.uniform(0, 6.3)
-    centre = amp * np.sin(Z / rng.uniform(30, 60) + phase) - amp * np.sin(phase)
-    centre = centre + rng.uniform(-0.3, 0.3) * width
-    s_banks = np.abs(X - centre) - width / 2
+    period = rng.uniform(30, 60)
+    shift = rng.uniform(-0.3, 0.3) * width
+
+    def centre(z):
+        return amp * np.sin(np.asarray(z) / period + phase) - amp * np.sin(phase) + shift
+
+    s_banks = np.abs(X - centre(Z)) - width / 2
     s_end = Z - d0
     s = np.maximum(s_banks, s_end)
     heights = _profile(
@@ -548,17 +562,39 @@ def _river(b, rng, X, Z, d0, hfov, season, seed):
         rng.uniform(15, 40),
         seed,
     )
-    return s, heights
+    return s, heights, dict(centre=centre, width=width)
 
 
-def build_scene(rng: np.random.Generator, width: int, height: int, **options) -> Scene:
-    """Draw one scene from ``rng``. ``options`` override random choices: ``family``,
-    ``camera_height``, ``pitch_deg``, ``roll_deg``, ``yaw_deg``, ``hfov_deg``, ``ripple``
-    (normal slope std in radians, 0 = calm), ``sunny`` (bool), ``coverage`` (target water
-    fraction)."""
-    family = options.get("family") or FAMILIES[int(rng.integers(len(FAMILIES)))]
-    if family not in FAMILIES:
-        raise ValueError(f"family must be one of {FAMILIES}, got {family!r}")
+def _canal(rng, X, Z, d0, seed):
+    """Generator version 2's canal: water ``12-35`` m wide between quays, ending at ``d0``;
+    flat built-up banks with hills far behind. Returns the shore distance, the heights and
+    the layout (``centre``, ``width``, ``quay_h``)."""
+    width = rng.uniform(12, 35)
+    centre = structures.canal_centre(rng, width)
+    s = np.maximum(np.abs(X - centre(Z)) - width / 2, Z - d0)
+    heights = _profile(
+        rng, s, X, Z, 0.1, 1.0, rng.uniform(5, 25), rng.uniform(30, 45), rng.uniform(15, 40), seed
+    )
+    quay_h = rng.uniform(0.8, 2.5)
+    heights = np.where(s > 0, heights + quay_h, heights).astype(np.float32)
+    return s, heights, dict(centre=centre, width=width, quay_h=quay_h)
+
+
+def build_scene(
+    rng: np.random.Generator, width: int, height: int, version: int = 1, **options
+) -> Scene:
+    """Draw one scene from ``rng`` with generator ``version`` (``GENERATOR_VERSIONS``).
+    ``options`` override random choices: ``family``, ``camera_height``, ``pitch_deg``,
+    ``roll_deg``, ``yaw_deg``, ``hfov_deg``, ``ripple`` (normal slope std in radians, 0 = calm),
+    ``sunny`` (bool), ``coverage`` (target water fraction)."""
+    if version not in GENERATOR_VERSIONS:
+        raise ValueError(f"generator version must be one of {GENERATOR_VERSIONS}, got {version!r}")
+    families = FAMILIES if version == 1 else FAMILIES_V2
+    family = options.get("family") or families[int(rng.integers(len(families)))]
+    if family not in families:
+        raise ValueError(
+            f"family must be one of {families} (generator version {version}), got {family!r}"
+        )
     h = float(options.get("camera_height") or _family_camera(family, rng))
     hfov = float(options.get("hfov_deg") or rng.uniform(55, 80))
     K = intrinsics(width, height, hfov)
@@ -566,7 +602,7 @@ def build_scene(rng: np.random.Generator, width: int, height: int, **options) ->
     p = options.get("pitch_deg")
     pitch = float(p if p is not None else rng.uniform(-min(15.0, vhalf - 1.5), 3.0))
     coverage = float(options.get("coverage") or rng.uniform(0.22, 0.55))
-    if family == "river" and p is None:
+    if family in ("river", "canal") and p is None:
         # the river reaches (nearly) to the horizon: place the horizon so that the water,
         # ~3/4 of the image below it, covers about the target fraction
         v_h = height * (1 - min(coverage / 0.75, 0.9))
@@ -586,20 +622,29 @@ def build_scene(rng: np.random.Generator, width: int, height: int, **options) ->
 
     rocks = _choice(rng, ROCKS)
     sand = _jitter(rng, _choice(rng, SANDS))
-    lo, hi = {"lake": (30, 90), "town": (22, 75), "pond": (10, 35), "river": (50, 100)}[family]
+    lo, hi = {
+        "lake": (30, 90),
+        "town": (22, 75),
+        "pond": (10, 35),
+        "river": (50, 100),
+        "canal": (45, 100),
+    }[family]
     d0 = float(np.clip(d_cov, lo, hi))
     extra = {}
     if family == "lake":
-        s, heights = _lake(b, rng, X, Z, d0, hfov, season, seed)
+        s, heights = _lake(b, rng, X, Z, d0, hfov, season, seed, version)
     elif family == "pond":
         s, heights = _pond(b, rng, X, Z, d0, hfov, season, seed)
     elif family == "town":
         beta = rng.uniform(-0.35, 0.35)
         s, heights, quay_h, along = _town(b, rng, X, Z, d0, hfov, season, seed, beta)
         extra = dict(beta=beta, quay_h=quay_h)
+    elif family == "river":
+        d0 = float(rng.uniform(lo, hi))
+        s, heights, extra = _river(b, rng, X, Z, d0, hfov, season, seed)
     else:
         d0 = float(rng.uniform(lo, hi))
-        s, heights = _river(b, rng, X, Z, d0, hfov, season, seed)
+        s, heights, extra = _canal(rng, X, Z, d0, seed)
 
     forest, heights = _forest(rng, family, s, X, Z, heights, seed)
     terrain_mat = b.material(
@@ -633,7 +678,7 @@ def build_scene(rng: np.random.Generator, width: int, height: int, **options) ->
         )
     )
     wood = b.material(mat.WoodMaterial(_jitter(rng, _choice(rng, WOODS)), 1, seed))
-    _populate(b, rng, family, hfov, d0, season, rock_mat, wood, extra)
+    _populate(b, rng, family, hfov, d0, season, rock_mat, wood, extra, version)
 
     light, sky = _lighting(rng, options.get("sunny"), yaw)
     ripple = options.get("ripple")
@@ -671,8 +716,9 @@ def build_scene(rng: np.random.Generator, width: int, height: int, **options) ->
     return scene
 
 
-def _populate(b: _Builder, rng, family, hfov, d0, season, rock_mat, wood, extra):
-    """Trees, rocks, buildings, posts and fences for the family."""
+def _populate(b: _Builder, rng, family, hfov, d0, season, rock_mat, wood, extra, version=1):
+    """Trees, rocks, buildings, posts and fences (version 2: bridges and boats) for the
+    family."""
 
     def on_land(n, r_lo, r_hi, s_lo, s_hi, e_max=40.0):
         xs, zs = _view_points(rng, n * 6, hfov, r_lo, r_hi)
@@ -688,8 +734,9 @@ def _populate(b: _Builder, rng, family, hfov, d0, season, rock_mat, wood, extra)
         return list(zip(xs[ok][:n], zs[ok][:n], strict=True))
 
     conifer_share = rng.uniform(0, 1) if family in ("lake", "river") else rng.uniform(0, 0.3)
+    more = 1 if version == 1 else 2  # version 2: twice the trees along lakes and rivers
     if family == "lake":
-        for x, z in on_land(int(rng.integers(4, 16)), d0 * 0.7, R_MAX - 8, 0.5, 25):
+        for x, z in on_land(int(rng.integers(4, 16 * more)), d0 * 0.7, R_MAX - 8, 0.5, 25):
             b.tree(x, z, season, rng.random() < conifer_share, rng.uniform(0.8, 1.4))
         for x, z in on_land(int(rng.integers(0, 5)), d0 * 0.7, R_MAX - 8, -0.5, 4):
             b.rock(x, z, rng.uniform(0.5, 2.0), rock_mat)
@@ -716,7 +763,7 @@ def _populate(b: _Builder, rng, family, hfov, d0, season, rock_mat, wood, extra)
             for x, z in in_water(int(rng.integers(2, 6)), 4, d0, -8, -0.5):
                 b.post(x, z, rng.uniform(0.4, 1.5), rng.uniform(0.08, 0.15), wood)
     elif family == "river":
-        for x, z in on_land(int(rng.integers(8, 26)), 5, R_MAX - 8, 0.5, 18):
+        for x, z in on_land(int(rng.integers(8, 26 * more)), 5, R_MAX - 8, 0.5, 18):
             b.tree(x, z, season, rng.random() < conifer_share, rng.uniform(0.7, 1.4))
         for x, z in on_land(int(rng.integers(1, 6)), 5, R_MAX - 15, -0.5, 3):
             b.rock(x, z, rng.uniform(0.4, 1.8), rock_mat)
@@ -724,8 +771,23 @@ def _populate(b: _Builder, rng, family, hfov, d0, season, rock_mat, wood, extra)
             b.rock(x, z, rng.uniform(0.3, 1.2), rock_mat, in_water=True)
         if rng.random() < 0.4:
             _fence(b, rng, hfov, None, wood)
+        if version >= 2 and rng.random() < 0.35:
+            river = extra
+            zb = rng.uniform(12.0, max(d0 - 10.0, 14.0))
+            stone = b.material(
+                mat.StoneMaterial(_jitter(rng, (0.2, 0.19, 0.17), 0.15), b.h, rng.uniform(0, 50))
+            )
+            span = river["width"] + 2.0
+            structures.bridge(b, rng, float(river["centre"](zb)), zb, span, 1.0, stone)
+    elif family == "town":
+        _town_layout(b, rng, hfov, d0, season, wood, extra, version)
     else:
-        _town_layout(b, rng, hfov, d0, season, wood, extra)
+        structures.canal_layout(
+            b, rng, extra["centre"], extra["width"], d0, extra["quay_h"], season, R_MAX, d0
+        )
+    if version >= 2 and family in ("lake", "town", "river") and rng.random() < 0.3:
+        for x, z in in_water(int(rng.integers(1, 4)), 6, d0 * 1.1, -12, -2):
+            structures.boat(b, rng, x, z, d0)
 
 
 def _jetty(b: _Builder, rng, hfov, wood):
@@ -785,7 +847,7 @@ def _fence(b: _Builder, rng, hfov, d0, wood):
     )
 
 
-def _town_layout(b: _Builder, rng, hfov, d0, season, wood, extra):
+def _town_layout(b: _Builder, rng, hfov, d0, season, wood, extra, version=1):
     beta, quay_h = extra["beta"], extra["quay_h"]
     along = np.array([np.cos(beta), 0.0, np.sin(beta)])
     across = np.array([-np.sin(beta), 0.0, np.cos(beta)])
@@ -813,13 +875,25 @@ def _town_layout(b: _Builder, rng, hfov, d0, season, wood, extra):
             b.tree(c[0], c[2], season, False, rng.uniform(0.9, 1.3))
         else:
             depth = rng.uniform(7, 12)
-            floors = int(rng.integers(2, 6))
+            floors = int(rng.integers(2, 6 if version == 1 else 10))
             height = floors * rng.uniform(2.8, 3.4)
             c = along * (pos + w / 2) + across * (d0 + setback + depth / 2 + rng.uniform(-0.5, 0.5))
             if np.hypot(c[0], c[2]) + depth < R_MAX:
                 g = b.ground(c[0], c[2])
                 b.house((c[0], c[2]), -beta, w, depth, height, floors, rng, g)
         pos += w + gap
+    if version >= 2 and rng.random() < 0.5:  # a taller row behind the first
+        back = setback + rng.uniform(14, 22)
+        pos = -half_span
+        while pos < half_span:
+            w = rng.uniform(8, 18)
+            depth = rng.uniform(8, 12)
+            floors = int(rng.integers(4, 12))
+            height = floors * rng.uniform(2.8, 3.4)
+            c = along * (pos + w / 2) + across * (d0 + back + depth / 2)
+            if np.hypot(c[0], c[2]) + depth < R_MAX:
+                b.house((c[0], c[2]), -beta, w, depth, height, floors, rng, b.ground(c[0], c[2]))
+            pos += w + rng.uniform(0, 6)
     # trees and lamps on the quay
     for _ in range(int(rng.integers(0, 6))):
         a = rng.uniform(-half_span, half_span)

@@ -28,7 +28,7 @@ import numpy as np
 
 from reflectdepth import io
 from reflectdepth.data.synth import kernels
-from reflectdepth.data.synth.generate import render_scene, scene_seed
+from reflectdepth.data.synth.generate import GENERATOR_VERSIONS, render_scene, scene_seed
 from reflectdepth.errors import UserError
 
 MIN_SIZE = 32
@@ -92,12 +92,12 @@ default 6, encoding took ~60 ms of a 512x256 scene's ~450 ms, at 1 ~15 ms for ~1
 bytes."""
 
 
-def _write_scene(job: tuple[str, int, int, int, int]) -> tuple[int, dict]:
+def _write_scene(job: tuple[str, int, int, int, int, int]) -> tuple[int, dict]:
     """Render and write one scene; returns (index, cameras.json record)."""
-    out, index, seed, width, height = job
+    out, index, seed, width, height, generator = job
     root = Path(out)
     name = scene_name(index)
-    scene = render_scene(scene_seed(seed, index), width, height)
+    scene = render_scene(scene_seed(seed, index), width, height, generator=generator)
     level = PNG_COMPRESS_LEVEL
     io.write_image_png(root / "rgb" / f"{name}.png", scene.rgb, compress_level=level)
     io.write_depth_png16(
@@ -144,6 +144,7 @@ def write_dataset(
     workers: int | None = None,
     progress: bool = True,
     test_fraction: float = 0.2,
+    generator: int = 1,
 ) -> Path:
     """Generate ``num`` synthetic water scenes into ``out_dir`` (DESIGN.md §4 layout).
 
@@ -158,17 +159,22 @@ def write_dataset(
             needs the usual ``if __name__ == "__main__":`` guard.
         progress: show a tqdm progress bar.
         test_fraction: share of scenes listed in ``splits/test.txt``.
+        generator: generator version (``GENERATOR_VERSIONS``; 1 = the scenes of every
+            figure up to December 2026, 2 = more varied content); written to the marker.
 
     Returns:
         The output folder as a :class:`Path`.
     """
     width, height = _check_args(num, size, test_fraction, workers)
+    if generator not in GENERATOR_VERSIONS:
+        raise UserError(f"generator version must be one of {GENERATOR_VERSIONS}, got {generator!r}")
     out = Path(out_dir)
     _prepare(out)
     io.write_json(
         out / MARKER,
         {
             "generator": GENERATOR,
+            "generator_version": int(generator),
             "complete": False,
             "num": int(num),
             "size": [width, height],
@@ -176,7 +182,7 @@ def write_dataset(
         },
     )
     workers = min(int(workers or os.cpu_count() or 1), int(num))
-    jobs = [(str(out), i, int(seed), width, height) for i in range(int(num))]
+    jobs = [(str(out), i, int(seed), width, height, int(generator)) for i in range(int(num))]
     cameras: dict[str, dict] = {}
     bar = None
     pool = None
@@ -215,6 +221,7 @@ def write_dataset(
         out / MARKER,
         {
             "generator": GENERATOR,
+            "generator_version": int(generator),
             "complete": True,
             "num": int(num),
             "size": [width, height],
