@@ -10,7 +10,7 @@ from PIL import Image
 from reflectdepth import cli, io
 from reflectdepth.data.synth.generate import render_scene
 from reflectdepth.errors import UserError
-from reflectdepth.mirror_stereo import mirror_stereo_depth, rectifying_rotation
+from reflectdepth.mirror_stereo import mirror_stereo_depth, rectifying_rotation, stereo_correction
 from reflectdepth.pipeline import Predictor, default_weights_path, intrinsics_from_exif
 from reflectdepth.training.adapt import adapt
 from reflectdepth.training.adapt_data import PreparedPhotos
@@ -269,6 +269,52 @@ def test_stereo_refinement_fits_the_photos_own_reflection(rendered):
     assert shape_error(pred.network_depth) < shape_error(plain.network_depth)
     with pytest.raises(UserError, match="refine must be one of"):
         Predictor.from_weights(refine="bogus")
+
+
+def test_stereo_correction_follows_dense_matches_and_leaves_the_rest():
+    depth = np.full((64, 128), 10.0, np.float32)
+    depth[0, 0] = 0.0  # undefined pixels keep their value
+    stereo = np.zeros_like(depth)
+    stereo[20:44, 8:48] = 12.0  # a dense block of matches, 20 % deeper in log space
+    k = 0.3
+    out = stereo_correction(depth, stereo, sigma=2.0, k=k)
+    inside = out[28:36, 18:38]
+    # dense matches: the depth moves 1 / (1 + k) of the way in log space
+    np.testing.assert_allclose(inside, 10.0 * 1.2 ** (1 / (1 + k)), rtol=1e-3)
+    np.testing.assert_allclose(out[:, 80:], 10.0, rtol=1e-4)  # far from any match: kept
+    assert out[0, 0] == 0.0 and out.min() >= 0.0 and out.max() <= 12.0 + 1e-4
+    near_exact = stereo_correction(depth, stereo, sigma=2.0, k=1e-4)[28:36, 18:38]
+    np.testing.assert_allclose(near_exact, 12.0, rtol=1e-3)
+    np.testing.assert_array_equal(stereo_correction(depth, np.zeros_like(depth)), depth)
+    # sparse matches move the depth less than dense ones
+    sparse = np.zeros_like(depth)
+    sparse[20:44:4, 8:48:4] = 12.0
+    assert 10.0 < stereo_correction(depth, sparse, sigma=2.0, k=k)[32, 28] < inside.mean()
+
+
+def test_stereo_fusion_pulls_a_poor_depth_towards_the_reflections_depth(rendered, tiny_model):
+    scene = rendered  # a random tiny network: its dry depth is poor; the stereo is not
+    dry = (~scene.mask) & (scene.depth > 0)
+
+    def dry_abs_rel(pred):
+        sel = dry & (pred.depth > 0)
+        d = pred.depth[sel] * np.median(scene.depth[sel]) / np.median(pred.depth[sel])
+        return float(np.mean(np.abs(d - scene.depth[sel]) / scene.depth[sel]))
+
+    kwargs = dict(mask=scene.mask, plane_normal=scene.plane_normal)
+    plain = Predictor.from_weights(tiny_model, level="stereo", fuse="none")
+    fused = Predictor.from_weights(tiny_model, level="stereo", fuse="stereo")
+    a = plain.predict(scene.rgb, K=scene.K, **kwargs)
+    b = fused.predict(scene.rgb, K=scene.K, **kwargs)
+    assert a.fused_pixels == 0 and b.fused_pixels > 1000
+    assert b.to_json()["stereo_fusion_pixels"] == b.fused_pixels
+    assert dry_abs_rel(b) < 0.8 * dry_abs_rel(a), (dry_abs_rel(a), dry_abs_rel(b))
+    np.testing.assert_array_equal(a.depth[scene.mask], b.depth[scene.mask])  # water: plane
+    # the pose net's plane gives no stereo: nothing is fused
+    net_plane = Predictor.from_weights(tiny_model, plane="network", fuse="stereo")
+    assert net_plane.predict(scene.rgb, K=scene.K, mask=scene.mask).fused_pixels == 0
+    with pytest.raises(UserError, match="fuse must be one of"):
+        Predictor.from_weights(tiny_model, fuse="bogus")
 
 
 def test_the_shipped_model_predicts_with_the_reflection_plane_and_stereo_level_by_default():

@@ -116,6 +116,12 @@ def _add_model_args(p: argparse.ArgumentParser, precision: str = "fp32") -> None
         "the photometric level where the plane is the network's or too little matches); "
         "default: what the model was trained with (adapt's bundles: stereo)",
     )  # fmt: skip
+    p.add_argument(
+        "--fuse", choices=["none", "stereo"], default=None,
+        help="stereo: correct the dry depth towards the reflection's stereo depth where it "
+        "has matches (a smooth factor; photos with the network's plane are left alone; "
+        "~5 ms on top of the stereo level); default: the model's (the shipped model: stereo)",
+    )  # fmt: skip
 
 
 def _model_kwargs(args: argparse.Namespace) -> dict:
@@ -125,7 +131,8 @@ def _model_kwargs(args: argparse.Namespace) -> dict:
 
     precision = resolve_precision(args.precision, args.device, getattr(args, "runtime", "torch"))
     options = {"precision": precision, "channels_last": precision != "fp32"}
-    return {**options, "plane": getattr(args, "plane", None), "level": getattr(args, "level", None)}
+    choices = {key: getattr(args, key, None) for key in ("plane", "level", "fuse")}
+    return {**options, **choices}
 
 
 def _add_intrinsics_args(p: argparse.ArgumentParser) -> None:

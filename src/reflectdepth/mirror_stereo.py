@@ -25,7 +25,22 @@ import dataclasses
 import cv2
 import numpy as np
 
-__all__ = ["StereoDepth", "mirror_stereo_depth", "rectifying_rotation", "stereo_level_factor"]
+__all__ = [
+    "FUSE_CONFIDENCE",
+    "FUSE_SIGMA_FRACTION",
+    "StereoDepth",
+    "mirror_stereo_depth",
+    "rectifying_rotation",
+    "stereo_correction",
+    "stereo_level_factor",
+]
+
+FUSE_SIGMA_FRACTION = 1 / 64
+""":func:`stereo_correction`'s reach: Gaussian sigma as a fraction of the image width
+(8 px at 512 wide). Chosen on 116 synthetic scenes (BENCHMARKS.md, "Stereo fusion")."""
+FUSE_CONFIDENCE = 0.3
+""":func:`stereo_correction`'s ``k``: the local share of matched pixels at which the
+correction reaches half its strength (chosen with ``FUSE_SIGMA_FRACTION``)."""
 
 
 @dataclasses.dataclass
@@ -179,3 +194,39 @@ def stereo_level_factor(
     if int(sel.sum()) < min_pixels:
         return None
     return float(np.exp(np.median(np.log(stereo[sel]) - np.log(depth[sel]))))
+
+
+def stereo_correction(
+    depth: np.ndarray,
+    stereo: np.ndarray,
+    sigma: float | None = None,
+    k: float = FUSE_CONFIDENCE,
+) -> np.ndarray:
+    """Pull ``depth`` (H, W, > 0 where defined) towards the sparse ``stereo`` depth (H, W,
+    0 = no match; the same unit) with a smooth multiplicative correction.
+
+    The log ratio ``r = ln stereo − ln depth`` at the matched pixels is spread by normalised
+    convolution (Gaussian of ``sigma`` pixels, default ``FUSE_SIGMA_FRACTION`` of the width):
+    ``r̄ = G*(r·v) / G*v`` with ``v`` the matched pixels, and applied with the weight
+    ``w = G*v / (G*v + k)``: near dense matches (``G*v → 1``) the depth moves by a fraction
+    ``1/(1+k)`` of the way to the stereo depth in log space, where matches are sparse it
+    moves less, far from any match not at all. The network's shape between matches is kept
+    (a smooth factor), and there are no seams. Returns float32 (H, W); pixels with
+    ``depth <= 0`` keep their value.
+    """
+    depth = np.asarray(depth, np.float32)
+    stereo = np.asarray(stereo, np.float32)
+    valid = (stereo > 0) & (depth > 0)
+    if not valid.any():
+        return depth.copy()
+    if sigma is None:
+        sigma = FUSE_SIGMA_FRACTION * depth.shape[1]
+    ratio = np.zeros_like(depth)
+    ratio[valid] = np.log(stereo[valid]) - np.log(depth[valid])
+    v = valid.astype(np.float32)
+    num = cv2.GaussianBlur(ratio * v, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
+    den = cv2.GaussianBlur(v, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
+    spread = num / np.maximum(den, 1e-6)
+    weight = den / (den + k)
+    out = depth * np.exp(weight * spread)
+    return np.where(depth > 0, out, depth).astype(np.float32)

@@ -61,6 +61,7 @@ PRECISIONS = ("fp32", "bf16", "fp16")
 PLANE_SOURCES = ("network", "reflection")
 LEVEL_SOURCES = ("network", "photometric", "stereo")
 REFINE_OBJECTIVES = ("photometric", "stereo")
+FUSE_SOURCES = ("none", "stereo")
 #: ``precision="auto"``: bf16 where the device has native bf16 (and the torch runtime runs
 #: the networks), else fp32 -- :func:`resolve_precision`.
 AUTO_PRECISION = "auto"
@@ -272,6 +273,9 @@ class Prediction:
             ``"photometric"`` (rescaled to the photo's level,
             :mod:`reflectdepth.reflection_level`) or ``"stereo"`` (rescaled to the median
             of the reflection's stereo depth, :mod:`reflectdepth.mirror_stereo`).
+        fused_pixels: dry pixels whose stereo depth corrected the network depth
+            (``fuse="stereo"``, :func:`~reflectdepth.mirror_stereo.stereo_correction`);
+            0 = no fusion.
     """
 
     depth: np.ndarray
@@ -293,6 +297,7 @@ class Prediction:
     level_source: str = "network"
     plane_checks: list[str] = dataclasses.field(default_factory=list)
     rejected_normal: dict[str, Any] | None = None
+    fused_pixels: int = 0
 
     @property
     def size(self) -> tuple[int, int]:
@@ -323,6 +328,7 @@ class Prediction:
             "water_fraction": float(self.mask.mean()),
             "depth_range": [float(valid.min()), float(valid.max())] if valid.size else None,
             "depth_level": self.level_source,
+            "stereo_fusion_pixels": int(self.fused_pixels),
             "refine_steps": self.refine_steps,
             **({"refine": self.info} if self.info else {}),
         }
@@ -395,6 +401,52 @@ def resolve_precision(precision: str, device: str | torch.device, runtime: str =
     return "bf16" if runtime == "torch" and native_bf16(resolve_device(device)) else "fp32"
 
 
+def _stereo_level_factors(
+    depth_n: torch.Tensor,
+    size: tuple[int, int],
+    stereo: Sequence[np.ndarray | None],
+    factors: torch.Tensor,
+    levels: list[str],
+) -> list[int]:
+    """``level="stereo"``: put in ``factors[i]`` (B, 1, 1, 1) the factor that gives the
+    network depth ``depth_n`` (B, 1, h, w; resized to ``size`` = (H, W)) the level of the
+    image's stereo depth ``stereo[i]`` (H, W) where it has at least 50 matched pixels, and set
+    ``levels[i] = "stereo"``. Returns the other images' indices: they take the photometric
+    level (``levels[i]`` set so)."""
+    from reflectdepth.mirror_stereo import stereo_level_factor
+
+    depth = F.interpolate(depth_n, size=size, mode="bilinear", align_corners=False)
+    sweep = []
+    for i, found in enumerate(stereo):
+        factor = None
+        if found is not None:
+            factor = stereo_level_factor(depth[i, 0].float().cpu().numpy(), found)
+        if factor is None:
+            sweep.append(i)
+            levels[i] = "photometric"
+        else:
+            factors[i] = factor
+            levels[i] = "stereo"
+    return sweep
+
+
+def _fuse_stereo(depth: torch.Tensor, stereo: Sequence[np.ndarray | None]) -> list[int]:
+    """``fuse="stereo"``: correct ``depth`` (B, 1, H, W) in place towards each image's stereo
+    depth ``stereo[i]`` (H, W; :func:`~reflectdepth.mirror_stereo.stereo_correction`).
+    Returns the matched pixels per image (0 where there is no stereo)."""
+    from reflectdepth.mirror_stereo import stereo_correction
+
+    pixels = []
+    for i, found in enumerate(stereo):
+        if found is None or not (found > 0).any():
+            pixels.append(0)
+            continue
+        corrected = stereo_correction(depth[i, 0].float().cpu().numpy(), found)
+        depth[i, 0] = torch.from_numpy(corrected).to(depth)
+        pixels.append(int((found > 0).sum()))
+    return pixels
+
+
 class Predictor:
     """Image → :class:`Prediction` with the three networks (see the module docstring).
 
@@ -438,6 +490,10 @@ class Predictor:
             the training loss of :class:`~reflectdepth.training.depth.DepthSystem`) or
             ``"stereo"`` (:func:`~reflectdepth.training.adapt_objective.refine_depth_net`:
             the photo's reflection stereo depth, the network's own shape kept elsewhere).
+        fuse: ``"stereo"`` corrects the dry depth towards the reflection's stereo depth
+            where it has matches (:func:`~reflectdepth.mirror_stereo.stereo_correction`, a
+            smooth factor; photos whose normal is the pose net's are left alone), after the
+            level; ``"none"`` leaves the network's depth as it is.
 
     The defaults of precision, channels-last and compile are the measured winners of
     ``reflectdepth bench`` on CPU (BENCHMARKS.md, "Performance" sections).
@@ -459,6 +515,7 @@ class Predictor:
         plane: str = "network",
         level: str = "network",
         refine: str = "photometric",
+        fuse: str = "none",
     ) -> None:
         missing = [name for name in ("depth", "pose") if name not in networks]
         if missing:
@@ -498,6 +555,9 @@ class Predictor:
         if refine not in REFINE_OBJECTIVES:
             raise UserError(f"refine must be one of {', '.join(REFINE_OBJECTIVES)}, got {refine!r}")
         self.refine = refine
+        if fuse not in FUSE_SOURCES:
+            raise UserError(f"fuse must be one of {', '.join(FUSE_SOURCES)}, got {fuse!r}")
+        self.fuse = fuse
         self.channels_last, self.compile = bool(channels_last), bool(compile)
         self._infer = self._inference_networks()
 
@@ -547,6 +607,8 @@ class Predictor:
             options["level"] = str(defaults.get("level", train.get("depth_level", "network")))
         if options.get("refine") is None:
             options["refine"] = str(defaults.get("refine", "photometric"))
+        if options.get("fuse") is None:
+            options["fuse"] = str(defaults.get("fuse", "none"))
         return cls(networks, size, threshold, config, [str(p) for p in paths], device, **options)
 
     # ------------------------------------------------------------------ description
@@ -582,6 +644,7 @@ class Predictor:
             "precision": self.precision,
             "plane": self.plane,
             "level": self.level,
+            "fuse": self.fuse,
         }
 
     # ------------------------------------------------------------------ prediction
@@ -829,13 +892,14 @@ class Predictor:
                 if source == "network":
                     checks[i] += _network_checks(normal[i], mask[i, 0], K[i])
             levels = [self.level] * b
+            stereo: list[np.ndarray | None] = [None] * b
+            if self.level == "stereo" or self.fuse == "stereo":
+                stereo = self._stereo_maps(x, mask, K, normal, distance, sources)
             if self.level in ("photometric", "stereo"):
                 factors = torch.ones_like(depth_n[:, :1, :1, :1])
                 sweep = list(range(b))  # the images that take the photometric level
                 if self.level == "stereo":
-                    sweep = self._stereo_level_factors(
-                        x, mask, K, normal, distance, depth_n, sources, factors, levels
-                    )
+                    sweep = _stereo_level_factors(depth_n, (h, w), stereo, factors, levels)
                 if sweep:
                     mask_small = F.interpolate(mask.float(), size=x_n.shape[-2:], mode="area")
                     factors[sweep] = self._level_factors(
@@ -844,6 +908,9 @@ class Predictor:
                     )  # fmt: skip
                 depth_n = depth_n * factors
             depth = F.interpolate(depth_n, size=(h, w), mode="bilinear", align_corners=False)
+            fused = [0] * b
+            if self.fuse == "stereo":
+                fused = _fuse_stereo(depth, stereo)
             completed = geometry.complete_with_plane(
                 depth, mask, normal, distance, K.float(),
                 float(getattr(depth_net, "max_depth", math.inf)),
@@ -877,49 +944,39 @@ class Predictor:
                     level_source=levels[i],
                     plane_checks=checks[i],
                     rejected_normal=rejected[i],
+                    fused_pixels=fused[i],
                 )
             )
         return out
 
-    def _stereo_level_factors(
+    def _stereo_maps(
         self,
         x: torch.Tensor,
         mask: torch.Tensor,
         K: torch.Tensor,
         normal: torch.Tensor,
         distance: torch.Tensor,
-        depth_n: torch.Tensor,
         sources: Sequence[str],
-        factors: torch.Tensor,
-        levels: list[str],
-    ) -> list[int]:
-        """``level="stereo"``: put in ``factors[i]`` (B, 1, 1, 1) the factor that gives the
-        network depth ``depth_n`` (B, 1, h, w) the level of the reflection's stereo depth of
-        the dry pixels (:func:`~reflectdepth.mirror_stereo.mirror_stereo_depth` on the input
-        image ``x`` (B, 3, H, W) with ``mask`` (B, 1, H, W) and ``K``, through the plane
-        ``normal`` at ``distance``), where the normal came from the reflection (or was
-        given) and at least 50 pixels matched, and set ``levels[i] = "stereo"``. Returns the
-        other images' indices: they take the photometric level (``levels[i]`` set so)."""
-        from reflectdepth.mirror_stereo import mirror_stereo_depth, stereo_level_factor
+    ) -> list[np.ndarray | None]:
+        """The reflection's stereo depth (H, W; 0 = no match; in plane distances times
+        ``distance``) of each image ``x`` (B, 3, H, W) with ``mask`` (B, 1, H, W) and ``K``,
+        through the plane ``normal`` at ``distance``
+        (:func:`~reflectdepth.mirror_stereo.mirror_stereo_depth`), where the normal came
+        from the reflection or was given; ``None`` for the others."""
+        from reflectdepth.mirror_stereo import mirror_stereo_depth
 
-        h, w = x.shape[-2:]
-        depth = F.interpolate(depth_n, size=(h, w), mode="bilinear", align_corners=False)
-        sweep = []
+        maps: list[np.ndarray | None] = []
         for i, source in enumerate(sources):
-            factor = None
-            if source in ("reflection", "given"):
-                stereo = mirror_stereo_depth(
+            if source not in ("reflection", "given"):
+                maps.append(None)
+                continue
+            maps.append(
+                mirror_stereo_depth(
                     image_to_uint8(x[i]), mask[i, 0].cpu().numpy(), K[i].double().cpu().numpy(),
                     normal[i].double().cpu().numpy(), distance=float(distance[i]),
-                ).depth  # fmt: skip
-                factor = stereo_level_factor(depth[i, 0].float().cpu().numpy(), stereo)
-            if factor is None:
-                sweep.append(i)
-                levels[i] = "photometric"
-            else:
-                factors[i] = factor
-                levels[i] = "stereo"
-        return sweep
+                ).depth
+            )  # fmt: skip
+        return maps
 
     def _reflection_normal(
         self, x: torch.Tensor, mask: torch.Tensor, K: torch.Tensor, normal: torch.Tensor, i: int
