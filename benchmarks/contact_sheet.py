@@ -1,11 +1,15 @@
 """Contact sheet of synthetic scenes: image | water mask | depth, one scene per row.
 
     .venv/bin/python benchmarks/contact_sheet.py [--out docs/synth_contact_sheet.png]
-        [--rows 8] [--size 384x192] [--seed 0]
+        [--rows 8] [--size 384x192] [--seed 0] [--generator 1]
+
+    .venv/bin/python benchmarks/contact_sheet.py --generator 2 --rows 5 \
+        --out docs/synth_v2_contact_sheet.png      # README's sheet of version 2
 
 Depth uses one fixed colour scale for every row (near = bright, far = dark, sky = black),
 with a labelled bar beside each row. Row ``i`` shows scene ``i`` of ``reflectdepth synth
-OUT --seed SEED`` at that size (the same seeds), cycling through the families so each appears.
+OUT --seed SEED [--generator V]`` at that size (the same seeds), cycling through the families
+of that generator version so each appears.
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from reflectdepth.data.synth import FAMILIES, render_scene, scene_seed
+from reflectdepth.data.synth import FAMILIES, FAMILIES_V2, render_scene, scene_seed
 from reflectdepth.io import write_image_png
 from reflectdepth.viz import colorbar_strip, colorize_depth
 
@@ -35,13 +39,14 @@ def _label(img: np.ndarray, text: str) -> np.ndarray:
     return out
 
 
-def contact_sheet(rows: int, size: tuple[int, int], seed: int) -> np.ndarray:
+def contact_sheet(rows: int, size: tuple[int, int], seed: int, generator: int = 1) -> np.ndarray:
     width, height = size
     lines = []
     gap = np.full((height, 4, 3), 255, np.uint8)
+    families = FAMILIES if generator == 1 else FAMILIES_V2[::-1]  # version 2: canal first
     for i in range(rows):
-        family = FAMILIES[i % len(FAMILIES)]
-        s = render_scene(scene_seed(seed, i), width, height, family=family)
+        family = families[i % len(families)]
+        s = render_scene(scene_seed(seed, i), width, height, generator=generator, family=family)
         text = (
             f"{s.family} {'sun' if s.sunny else 'overcast'} h={s.camera_height:.1f}m "
             f"pitch={s.pitch_deg:.1f} ripple={s.ripple_amplitude * 1e3:.1f}mrad"
@@ -60,9 +65,10 @@ def main() -> None:
     parser.add_argument("--rows", type=int, default=8)
     parser.add_argument("--size", default="384x192")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--generator", type=int, choices=(1, 2), default=1)
     args = parser.parse_args()
     w, h = (int(v) for v in args.size.lower().split("x"))
-    sheet = contact_sheet(args.rows, (w, h), args.seed)
+    sheet = contact_sheet(args.rows, (w, h), args.seed, args.generator)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     write_image_png(args.out, sheet)
     print(f"wrote {args.out} ({sheet.shape[1]}x{sheet.shape[0]})")
