@@ -46,10 +46,10 @@ import json, pathlib
 out = merge_exports('src/reflectdepth/weights/default',
                     ['$RUNS/default_seg_v2/model.safetensors', '$RUNS/default_depth_v2/model.safetensors'],
                     storage_dtype='float16')
-# the shipped prediction defaults: the reflection's plane and stereo level (BENCHMARKS.md)
+# the shipped prediction defaults: reflection plane, stereo level, stereo fusion (BENCHMARKS.md)
 meta = pathlib.Path(out).with_suffix('.json')
 config = json.loads(meta.read_text())
-config['predict'] = {'plane': 'reflection', 'level': 'stereo'}
+config['predict'] = {'plane': 'reflection', 'level': 'stereo', 'fuse': 'stereo'}
 meta.write_text(json.dumps(config, indent=2) + '\\n')
 print(out)
 "

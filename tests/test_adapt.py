@@ -123,6 +123,7 @@ def test_adapt_end_to_end_on_plain_jpegs_with_exif_focal(photo_folder, tmp_path,
     predictor = Predictor.from_weights(run / "model.safetensors")
     assert predictor.plane == "reflection" and predictor.seg_net is not None
     assert predictor.level == "stereo" and predictor.refine == "stereo"
+    assert predictor.fuse == "stereo"
     pred = predictor.predict(photo_folder / "p1.jpg")
     assert pred.depth.shape == (128, 256) and (pred.depth > 0).all()
     assert (run / "config.yaml").is_file() and (run / "last.ckpt").is_file()

@@ -336,7 +336,12 @@ def adapt(
         "checkpoint": last.name,
         "train_config": _bundle_train_config(init_config, cfg),
         "adapt": {"config": config_to_dict(cfg), "summary": summary},
-        "predict": {"plane": "reflection", "level": cfg.predict_level, "refine": "stereo"},
+        "predict": {
+            "plane": "reflection",
+            "level": cfg.predict_level,
+            "refine": "stereo",
+            "fuse": "stereo",
+        },
         "sources": [str(init_path)],
     }
     export_networks(out_dir / "model", networks, extra)
