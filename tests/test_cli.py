@@ -288,9 +288,9 @@ def test_predict_precision_bf16_is_close_to_fp32_and_fp16_needs_cuda(weights, tm
 
 
 def test_no_shipped_model_is_a_clear_error(monkeypatch, tmp_path, capsys):
-    import reflectdepth.pipeline as pipeline
+    import reflectdepth.predictor as predictor
 
-    monkeypatch.setattr(pipeline, "default_weights_path", lambda: tmp_path / "none.safetensors")
+    monkeypatch.setattr(predictor, "default_weights_path", lambda: tmp_path / "none.safetensors")
     image = photo(tmp_path / "lake.png")
     for argv in (
         ["predict", str(image), "--out", str(tmp_path / "o")],
@@ -303,9 +303,9 @@ def test_no_shipped_model_is_a_clear_error(monkeypatch, tmp_path, capsys):
 
 
 def test_demo_without_a_shipped_model_says_so_and_writes_scenes(monkeypatch, tmp_path, capsys):
-    import reflectdepth.pipeline as pipeline
+    import reflectdepth.predictor as predictor
 
-    monkeypatch.setattr(pipeline, "default_weights_path", lambda: tmp_path / "none.safetensors")
+    monkeypatch.setattr(predictor, "default_weights_path", lambda: tmp_path / "none.safetensors")
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out), "--num", "2", "--size", "64x32", "--no-progress"]) == 0
     err = capsys.readouterr().err

@@ -158,9 +158,9 @@ def test_network_size_override_and_too_small_size(weights):
 
 
 def test_missing_default_model_is_a_clear_error(monkeypatch, tmp_path):
-    import reflectdepth.pipeline as pipeline
+    import reflectdepth.predictor as predictor
 
-    monkeypatch.setattr(pipeline, "default_weights_path", lambda: tmp_path / "none.safetensors")
+    monkeypatch.setattr(predictor, "default_weights_path", lambda: tmp_path / "none.safetensors")
     with pytest.raises(UserError, match="no shipped default model"):
         Predictor.from_weights()
 

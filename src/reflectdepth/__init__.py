@@ -8,7 +8,7 @@ centres gives the depth of the water itself.
 
 Modules (lower layers never import higher ones):
 ``geometry`` → ``losses`` / ``metrics`` → ``networks`` → ``data`` → ``training`` →
-``pipeline`` → ``cli``.
+``predictor`` / ``outputs`` (inference; ``pipeline`` re-exports them) → ``cli``.
 """
 
 __version__ = "0.1.0"

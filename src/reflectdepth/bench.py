@@ -4,7 +4,7 @@ Stages (random-initialised networks of a config, batch 1 unless said):
 
 * ``segmentation``, ``depth``, ``pose``: the three network forwards;
 * ``plane``: plane depth completion (``plane_depth`` + the water-pixel select);
-* ``predict``: the whole :class:`~reflectdepth.pipeline.Predictor` on a uint8 image
+* ``predict``: the whole :class:`~reflectdepth.predictor.Predictor` on a uint8 image
   (resize, segmentation, depth, pose, plane completion, tensors → numpy), no file I/O;
 * ``warp_loss``: reflection warp + photometric loss + backward to depth and pose;
 * ``train_step``: one training step of :class:`~reflectdepth.training.depth.DepthSystem`
@@ -395,7 +395,7 @@ def predict_call(
 ) -> Callable[[], Any]:  # fmt: skip
     """The Predictor end to end on ``batch`` uint8 images of the spec size (lever settings
     map onto its options; it always runs under ``torch.inference_mode``)."""
-    from reflectdepth.pipeline import Predictor
+    from reflectdepth.predictor import Predictor
 
     predictor = Predictor(
         {k: copy.deepcopy(v) for k, v in nets.items()}, network_size=spec.size, device=device,
@@ -540,7 +540,7 @@ def run_bench(
     call, latency per image) to measure batching over folder images. ``progress`` is
     called with a line per measurement (the CLI prints it).
     """
-    from reflectdepth.pipeline import resolve_device
+    from reflectdepth.predict_options import resolve_device
 
     device = resolve_device(device)
     if repeats < 1 or warmup < 0:

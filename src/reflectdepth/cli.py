@@ -19,7 +19,7 @@ from reflectdepth import DEMO_SEED, __version__
 from reflectdepth.errors import UserError
 
 if TYPE_CHECKING:  # the CLI imports the library lazily (start-up time)
-    from reflectdepth.pipeline import IntrinsicsSpec
+    from reflectdepth.intrinsics import IntrinsicsSpec
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -127,7 +127,7 @@ def _add_model_args(p: argparse.ArgumentParser, precision: str = "fp32") -> None
 def _model_kwargs(args: argparse.Namespace) -> dict:
     """Predictor options from ``--precision`` (bf16/fp16 run channels-last, the measured pair;
     ``auto`` resolved for ``--device`` and ``--runtime`` first)."""
-    from reflectdepth.pipeline import resolve_precision
+    from reflectdepth.predict_options import resolve_precision
 
     precision = resolve_precision(args.precision, args.device, getattr(args, "runtime", "torch"))
     options = {"precision": precision, "channels_last": precision != "fp32"}
@@ -148,11 +148,11 @@ def _add_intrinsics_args(p: argparse.ArgumentParser) -> None:
 def _intrinsics_spec(args: argparse.Namespace) -> IntrinsicsSpec | None:
     """Validate ``--fov`` and read ``--intrinsics`` (an IntrinsicsSpec, or ``None``) before
     any work starts."""
-    from reflectdepth import pipeline
+    from reflectdepth.intrinsics import intrinsics_from_fov, load_intrinsics
 
     if args.fov is not None:
-        pipeline.intrinsics_from_fov(64, 64, args.fov)  # validates the value
-    return pipeline.load_intrinsics(args.intrinsics) if args.intrinsics else None
+        intrinsics_from_fov(64, 64, args.fov)  # validates the value
+    return load_intrinsics(args.intrinsics) if args.intrinsics else None
 
 
 def _add_predict(sub: argparse._SubParsersAction) -> None:
@@ -202,7 +202,8 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
 
 
 def _run_predict(args: argparse.Namespace) -> int:
-    from reflectdepth import pipeline
+    from reflectdepth.outputs import find_images, predict_files
+    from reflectdepth.predictor import Predictor
 
     _positive_float("--camera-height", args.camera_height)
     if args.refine < 0:
@@ -217,8 +218,8 @@ def _run_predict(args: argparse.Namespace) -> int:
         from reflectdepth.io import read_mask
 
         read_mask(args.mask)  # an unreadable mask fails before anything is written
-    files = pipeline.find_images(args.inputs)
-    predictor = pipeline.Predictor.from_weights(
+    files = find_images(args.inputs)
+    predictor = Predictor.from_weights(
         args.weights, args.device, args.size, runtime=args.runtime, **_model_kwargs(args)
     )
     single = len(files) == 1
@@ -226,7 +227,7 @@ def _run_predict(args: argparse.Namespace) -> int:
     def warn(path: Path, message: str) -> None:
         print(f"reflectdepth predict: warning: skipped {path}: {message}", file=sys.stderr)
 
-    written, failures = pipeline.predict_files(
+    written, failures = predict_files(
         predictor, files, args.out, mask=args.mask, camera_height=args.camera_height,
         fov=args.fov, intrinsics=spec, use_exif=not args.no_exif, refine_steps=args.refine,
         refine_lr=args.refine_lr, ply_stride=args.ply_stride,
@@ -388,7 +389,7 @@ def _run_evaluate(args: argparse.Namespace) -> int:
         plane = "reflection" if args.plane == "reflection" else "level"
         predictor = evaluation.ConstantDepthPredictor(plane=plane, photometric_level=True)
     else:
-        from reflectdepth.pipeline import Predictor
+        from reflectdepth.predictor import Predictor
 
         predictor = Predictor.from_weights(
             args.weights, args.device, args.size, **_model_kwargs(args)
@@ -603,7 +604,7 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
 
 def _run_export(args: argparse.Namespace) -> int:
     from reflectdepth import export
-    from reflectdepth.pipeline import Predictor
+    from reflectdepth.predictor import Predictor
 
     predictor = Predictor.from_weights(args.weights)
     nets = {"segmentation": predictor.seg_net, "depth": predictor.depth_net,

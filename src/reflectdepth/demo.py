@@ -17,9 +17,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from reflectdepth import DEMO_SEED, evaluation, io, pipeline
+from reflectdepth import DEMO_SEED, evaluation, io
+from reflectdepth import predictor as predictor_module
 from reflectdepth.errors import UserError
-from reflectdepth.pipeline import Predictor, save_prediction
+from reflectdepth.outputs import save_prediction
+from reflectdepth.predictor import Predictor
 
 PathLike = str | os.PathLike
 MARKER = "demo.json"
@@ -57,7 +59,7 @@ def run_demo(
     """
     if num < 1:
         raise UserError(f"--num must be >= 1, got {num}")
-    if weights is None and not pipeline.default_weights_path().is_file():
+    if weights is None and not predictor_module.default_weights_path().is_file():
         return _scenes_only(Path(out), num, size, seed, progress, generate)
     predictor = Predictor.from_weights(weights, device=device, network_size=network_size)
     if generate is None:

@@ -1,6 +1,6 @@
 """The paper's evaluation protocol (DESIGN.md §8) on any dataset in our layout.
 
-Every test image is read at its ground-truth resolution (the :class:`~reflectdepth.pipeline.
+Every test image is read at its ground-truth resolution (the :class:`~reflectdepth.predictor.
 Predictor` resizes internally and returns depth at the input resolution). The model gets only
 what a user would have: the image and its intrinsics ``K`` — from ``cameras.json`` when the
 dataset gives them (a user knows their camera), else the documented default. GT masks, GT
@@ -49,6 +49,7 @@ import torch
 
 from reflectdepth import geometry
 from reflectdepth.errors import UserError
+from reflectdepth.intrinsics import default_intrinsics
 from reflectdepth.metrics import (
     DEPTH_METRIC_KEYS,
     SEGMENTATION_METRIC_KEYS,
@@ -56,7 +57,8 @@ from reflectdepth.metrics import (
     SegmentationAccumulator,
     segmentation_metrics,
 )
-from reflectdepth.pipeline import Prediction, default_intrinsics, image_to_uint8
+from reflectdepth.predict_steps import image_to_uint8
+from reflectdepth.prediction import Prediction
 
 PathLike = str | os.PathLike
 REGIONS = ("entire", "non_reflective", "water")
@@ -115,7 +117,7 @@ def evaluate(
     """Evaluate ``predictor`` on ``data`` (module docstring for the rows).
 
     Args:
-        predictor: a :class:`~reflectdepth.pipeline.Predictor` (or anything with its
+        predictor: a :class:`~reflectdepth.predictor.Predictor` (or anything with its
             ``predict(image, K=, mask=, camera_height=, plane_normal=) -> Prediction``
             and ``describe()``, e.g. :class:`ConstantDepthPredictor`).
         data: dataset folder (DESIGN.md §4 layout, with depth and masks).
@@ -123,7 +125,7 @@ def evaluate(
         gt_mask, gt_plane: add the oracle rows.
         limit: evaluate only the first ``limit`` images of the split.
         refine_steps, refine_lr: test-time refinement of every prediction (see
-            :meth:`~reflectdepth.pipeline.Predictor.predict`); 0 = none.
+            :meth:`~reflectdepth.predictor.Predictor.predict`); 0 = none.
         max_depth: GT beyond this is invalid (metres; paper: 120).
         progress: tqdm bar over the images.
         meta: extra entries for ``result["meta"]`` (e.g. the command line).

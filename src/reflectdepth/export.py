@@ -14,7 +14,7 @@ pose.onnx          real, virtual (B,3,H,W)       R (B,3,3), t (B,3), normal (B,3
 =================  ============================  ==========================================
 
 ``virtual`` is the vertically flipped photo (:func:`reflectdepth.geometry.flip_vertical`)
-and ``real`` the photo with water zeroed, exactly as :class:`~reflectdepth.pipeline.Predictor`
+and ``real`` the photo with water zeroed, exactly as :class:`~reflectdepth.predictor.Predictor`
 feeds the PoseNet. The graphs are traced at :data:`SAMPLE_SIZE`, which is not a multiple of
 16 in either direction, so the U-Net's replicate padding is part of the graph and any H, W
 (≥ 32) works. ``onnx.json`` beside the files records inputs, outputs, the network configs,

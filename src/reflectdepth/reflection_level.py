@@ -13,7 +13,7 @@ depth of what the reflection sees. No labels are used — it is the training los
 searched where gradients fail. With ``depth_level: photometric``,
 :class:`~reflectdepth.training.depth.DepthSystem` rescales each predicted depth map to its
 photo's level before the warp (:func:`level_factors`), so the network learns only the shape,
-and :class:`~reflectdepth.pipeline.Predictor` does the same at inference.
+and :class:`~reflectdepth.predictor.Predictor` does the same at inference.
 
 :func:`far_depth_cap` is the ``pe_cap: auto`` rule (the error of the no-parallax warp),
 shared by the training and the sweep.

@@ -23,7 +23,7 @@ An epipole from a handful of matches can still be wrong (repeated texture, a mas
 lets shore through). :func:`check_plane_normal` tests any candidate normal against the
 physics and the other evidence: the roll of its horizon, which side of its horizon the
 water mask lies on, and its angle to a reference normal (the pose network's); the
-:class:`~reflectdepth.pipeline.Predictor` falls back or flags what fails.
+:class:`~reflectdepth.predictor.Predictor` falls back or flags what fails.
 """
 
 from __future__ import annotations

@@ -20,7 +20,7 @@ the choices side by side.
 
 **onnxruntime.** :class:`OnnxNetwork` runs one exported network; :func:`onnx_networks`
 wraps sessions so they are called like the PyTorch networks (same inputs, same output
-types), which is how :class:`reflectdepth.pipeline.Predictor` runs ``runtime="onnx"``.
+types), which is how :class:`reflectdepth.predictor.Predictor` runs ``runtime="onnx"``.
 """
 
 from __future__ import annotations

@@ -210,10 +210,10 @@ def adapt(
     ``init`` overrides the config's ``init_weights``; ``overrides`` are AdaptConfig keys
     (``["key=value", ...]`` or a dict); ``resume`` continues ``out_dir/last.ckpt`` with the
     run's own config and prepared photos. ``fov`` / ``intrinsics`` (an
-    :class:`~reflectdepth.pipeline.IntrinsicsSpec`) give ``K`` for photos without one in
+    :class:`~reflectdepth.intrinsics.IntrinsicsSpec`) give ``K`` for photos without one in
     ``cameras.json``. ``on_skip(name, reason)`` is called for every photo left out.
     """
-    from reflectdepth.pipeline import Predictor, default_weights_path
+    from reflectdepth.predictor import Predictor, default_weights_path
     from reflectdepth.training.export import export_networks, load_networks
 
     started = time.monotonic()

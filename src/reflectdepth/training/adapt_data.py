@@ -4,7 +4,7 @@
 layout (only ``rgb/`` and the ``K`` of ``cameras.json`` are read; depth, masks and planes are
 never opened). ``K`` per photo: ``cameras.json`` when it names the photo, else ``--intrinsics``
 / ``--fov`` / EXIF / the default, as ``predict`` resolves it
-(:func:`reflectdepth.pipeline.resolve_intrinsics`).
+(:func:`reflectdepth.intrinsics.resolve_intrinsics`).
 
 :func:`prepare_photos` runs the initial model once over every photo and keeps, at the network
 size ``(W, H)``:
@@ -38,7 +38,9 @@ import torch.nn.functional as F
 
 from reflectdepth import geometry, io
 from reflectdepth.errors import UserError
-from reflectdepth.pipeline import IntrinsicsSpec, Predictor, find_images, resolve_intrinsics
+from reflectdepth.intrinsics import IntrinsicsSpec, resolve_intrinsics
+from reflectdepth.outputs import find_images
+from reflectdepth.predictor import Predictor
 
 #: Photos whose predicted water covers less than this fraction show no usable reflection.
 MIN_WATER_FRACTION = 0.01

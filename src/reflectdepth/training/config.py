@@ -25,7 +25,7 @@ from reflectdepth.reflection_level import LEVEL_DOWNSCALE, LEVEL_HYPOTHESES, LEV
 
 LOSS_VARIANTS = ("passim+l1", "ssim+l1", "l1")
 POSE_HEADS = ("free", "mirror")
-#: The depth levels a Predictor offers (reflectdepth.pipeline.LEVEL_SOURCES).
+#: The depth levels a Predictor offers (reflectdepth.predict_options.LEVEL_SOURCES).
 PREDICT_LEVELS = ("network", "photometric", "stereo")
 CHOICES: dict[str, tuple[str, ...]] = {
     "loss": LOSS_VARIANTS,

@@ -1,0 +1,59 @@
+"""The :class:`~reflectdepth.predictor.Predictor`'s options: the values each accepts, the
+defaults (threshold, refinement learning rates, the shipped weights) and how the device and
+``precision="auto"`` resolve."""
+
+from __future__ import annotations
+
+import torch
+
+from reflectdepth.errors import UserError
+
+#: Smallest image side (pixels) accepted, for the input and for the network size: the
+#: PoseNet's ResNet18 reduces by 32 and the U-Net pads to a multiple of 16.
+MIN_SIDE = 32
+DEFAULT_THRESHOLD = 0.5
+RUNTIMES = ("torch", "onnx")
+PRECISIONS = ("fp32", "bf16", "fp16")
+PLANE_SOURCES = ("network", "reflection")
+LEVEL_SOURCES = ("network", "photometric", "stereo")
+REFINE_OBJECTIVES = ("photometric", "stereo")
+FUSE_SOURCES = ("none", "stereo")
+#: ``precision="auto"``: bf16 where the device has native bf16 (and the torch runtime runs
+#: the networks), else fp32 -- :func:`resolve_precision`.
+AUTO_PRECISION = "auto"
+DEFAULT_WEIGHTS = "weights/default.safetensors"
+#: Default DepthNet Adam learning rate of ``--refine``. Measured on the first 20 test scenes
+#: from the shipped model (BENCHMARKS.md): 50 steps at 1e-5 lower the entire-image AbsRel
+#: 0.169 -> 0.139, while 100 steps at the training lr (2e-4) raise it to 0.424.
+REFINE_LR = 1e-5
+#: Adam learning rate of ``refine="stereo"`` (the adaptation objective on one photo).
+REFINE_STEREO_LR = 1e-4
+NO_DEFAULT_MODEL = (
+    "no shipped default model found; pass --weights PATH (train one with `make weights`)"
+)
+
+
+def resolve_device(device: str | torch.device) -> torch.device:
+    """``torch.device`` for ``device``; :class:`UserError` when it is unknown or unavailable."""
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError):
+        raise UserError(f"--device: unknown device {device!r} (use cpu or cuda)") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise UserError("--device cuda: no CUDA device is available")
+    return dev
+
+
+def resolve_precision(precision: str, device: str | torch.device, runtime: str = "torch") -> str:
+    """The network arithmetic that ``precision`` means on ``device``.
+
+    ``"auto"`` is ``"bf16"`` when the device has native bf16 (:func:`runtime.native_bf16`:
+    AVX512-BF16/AMX or Arm BF16 CPUs, bf16-capable GPUs) and the torch runtime runs the
+    networks, else ``"fp32"``. bf16 passed the accuracy gate on the shipped model (AbsRel
+    +0.18 %, BENCHMARKS.md "bf16 accuracy gate") at half the time. Other values pass through.
+    """
+    if precision != AUTO_PRECISION:
+        return precision
+    from reflectdepth.runtime import native_bf16
+
+    return "bf16" if runtime == "torch" and native_bf16(resolve_device(device)) else "fp32"
