@@ -116,7 +116,7 @@ def canal_layout(
     stone = b.material(
         mat.StoneMaterial(jitter(rng, (0.2, 0.19, 0.17), 0.15), b.h, rng.uniform(0, 50))
     )
-    wall_half = ((quay_h + 1.5) / 2 + 0.05) / 1.0
+    wall_half = (quay_h + 1.5) / 2 + 0.05
     wall_y = b.y((quay_h - 1.5) / 2)
     for z0 in np.arange(-6.0, d0 + 1.0, 8.0):
         zm = min(z0 + 4.0, d0)
