@@ -45,12 +45,7 @@ def exif_focal_35mm(path: PathLike) -> float | None:
 
     try:
         with Image.open(path) as im:
-            if im.format == "PNG":  # PNG's getexif() decodes all pixels to look past IDAT
-                exif = Image.Exif()
-                if "exif" in im.info:
-                    exif.load(im.info["exif"])
-            else:
-                exif = im.getexif()
+            exif = io.image_exif(im)
             value = exif.get_ifd(0x8769).get(41989) or exif.get(41989)
     except (OSError, ValueError, SyntaxError, EOFError, KeyError, TypeError):
         return None

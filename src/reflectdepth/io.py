@@ -98,18 +98,23 @@ def image_size(path: PathLike, what: str = "image") -> tuple[int, int]:
     return _header(_existing_file(path), what)[1]
 
 
+def image_exif(im: Image.Image) -> Image.Exif:
+    """The EXIF of an open image, without decoding a PNG's pixels (its ``getexif()`` reads
+    past IDAT to find a trailing eXIf chunk)."""
+    if im.format != "PNG":
+        return im.getexif()
+    exif = Image.Exif()
+    if "exif" in im.info:
+        exif.load(im.info["exif"])
+    return exif
+
+
 def _header(path: Path, what: str) -> tuple[str, tuple[int, int]]:
     """Pillow mode and display-orientation ``(width, height)`` from the header only."""
     try:
         with Image.open(path) as im:
             mode, (width, height) = im.mode, im.size
-            if im.format == "PNG":  # PNG's getexif() decodes the pixels to look past IDAT
-                exif = Image.Exif()
-                if "exif" in im.info:
-                    exif.load(im.info["exif"])
-            else:
-                exif = im.getexif()
-            orientation = exif.get(0x0112, 1)
+            orientation = image_exif(im).get(0x0112, 1)
     except _DECODE_ERRORS as exc:
         raise UserError(f"cannot read {what}: {path} ({_reason(exc)})") from None
     if orientation in (5, 6, 7, 8):  # EXIF rotations by 90 degrees swap the axes

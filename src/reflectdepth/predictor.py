@@ -61,6 +61,13 @@ from reflectdepth.prediction import Prediction
 PathLike = str | os.PathLike
 
 
+def _one_of(name: str, value: str, choices: tuple[str, ...]) -> str:
+    """``value`` when it is one of ``choices``, else a :class:`UserError` naming the option."""
+    if value not in choices:
+        raise UserError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
+    return value
+
+
 def default_weights_path() -> Path:
     """The shipped default model (``reflectdepth/weights/default.safetensors``)."""
     return Path(str(importlib.resources.files("reflectdepth").joinpath(DEFAULT_WEIGHTS)))
@@ -165,18 +172,10 @@ class Predictor:
                 f"(fp16 on CUDA only), got {precision!r} on {self.device}"
             )
         self.runtime, self.precision = runtime, precision
-        if plane not in PLANE_SOURCES:
-            raise UserError(f"plane must be one of {', '.join(PLANE_SOURCES)}, got {plane!r}")
-        self.plane = plane
-        if level not in LEVEL_SOURCES:
-            raise UserError(f"level must be one of {', '.join(LEVEL_SOURCES)}, got {level!r}")
-        self.level = level
-        if refine not in REFINE_OBJECTIVES:
-            raise UserError(f"refine must be one of {', '.join(REFINE_OBJECTIVES)}, got {refine!r}")
-        self.refine = refine
-        if fuse not in FUSE_SOURCES:
-            raise UserError(f"fuse must be one of {', '.join(FUSE_SOURCES)}, got {fuse!r}")
-        self.fuse = fuse
+        self.plane = _one_of("plane", plane, PLANE_SOURCES)
+        self.level = _one_of("level", level, LEVEL_SOURCES)
+        self.refine = _one_of("refine", refine, REFINE_OBJECTIVES)
+        self.fuse = _one_of("fuse", fuse, FUSE_SOURCES)
         self.channels_last, self.compile = bool(channels_last), bool(compile)
         self._infer = self._inference_networks()
 

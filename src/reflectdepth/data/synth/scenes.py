@@ -772,13 +772,10 @@ def _populate(b: _Builder, rng, family, hfov, d0, season, rock_mat, wood, extra,
         if rng.random() < 0.4:
             _fence(b, rng, hfov, None, wood)
         if version >= 2 and rng.random() < 0.35:
-            river = extra
             zb = rng.uniform(12.0, max(d0 - 10.0, 14.0))
-            stone = b.material(
-                mat.StoneMaterial(_jitter(rng, (0.2, 0.19, 0.17), 0.15), b.h, rng.uniform(0, 50))
-            )
-            span = river["width"] + 2.0
-            structures.bridge(b, rng, float(river["centre"](zb)), zb, span, 1.0, stone)
+            stone = structures.stone_material(b, rng)
+            span = extra["width"] + 2.0
+            structures.bridge(b, rng, float(extra["centre"](zb)), zb, span, 1.0, stone)
     elif family == "town":
         _town_layout(b, rng, hfov, d0, season, wood, extra, version)
     else:
@@ -851,9 +848,7 @@ def _town_layout(b: _Builder, rng, hfov, d0, season, wood, extra, version=1):
     beta, quay_h = extra["beta"], extra["quay_h"]
     along = np.array([np.cos(beta), 0.0, np.sin(beta)])
     across = np.array([-np.sin(beta), 0.0, np.cos(beta)])
-    stone = b.material(
-        mat.StoneMaterial(_jitter(rng, (0.2, 0.19, 0.17), 0.15), b.h, rng.uniform(0, 50))
-    )
+    stone = structures.stone_material(b, rng)
     half_span = (d0 + 20) * np.tan(np.radians(hfov / 2 + 12)) + 10
     # quay wall along the bank (its face is the shoreline)
     mid = across * (d0 - 0.5)

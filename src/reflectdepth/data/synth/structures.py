@@ -38,6 +38,12 @@ def jitter(rng: np.random.Generator, colour, amount: float = 0.12) -> tuple:
     return tuple(float(v) for v in np.clip(c, 0, 0.9))
 
 
+def stone_material(b, rng: np.random.Generator) -> int:
+    """A dressed-stone material (quay walls, bridges) of the builder ``b``: its index."""
+    colour = jitter(rng, (0.2, 0.19, 0.17), 0.15)
+    return b.material(mat.StoneMaterial(colour, b.h, rng.uniform(0, 50)))
+
+
 def bridge(
     b, rng: np.random.Generator, x_mid: float, z: float, span: float, bank_e: float, stone: int
 ) -> None:
@@ -113,9 +119,7 @@ def canal_layout(
     """Quay walls on both banks of a canal (centre line ``centre(z)``, ``width`` m of water,
     ending in a cross quay at ``d0`` m), rows of 2-10 storey buildings on both banks and
     across the end, sometimes a bridge, boats, and trees on the quays."""
-    stone = b.material(
-        mat.StoneMaterial(jitter(rng, (0.2, 0.19, 0.17), 0.15), b.h, rng.uniform(0, 50))
-    )
+    stone = stone_material(b, rng)
     wall_half = (quay_h + 1.5) / 2 + 0.05
     wall_y = b.y((quay_h - 1.5) / 2)
     for z0 in np.arange(-6.0, d0 + 1.0, 8.0):
