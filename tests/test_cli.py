@@ -259,6 +259,30 @@ def test_predict_folder_skips_a_corrupt_file_and_fails_at_the_end(weights, tmp_p
     assert names == sorted([f"a{s}" for s in SUFFIXES] + [f"c{s}" for s in SUFFIXES])
 
 
+def test_predict_outputs_picks_the_files_and_keeps_their_contents(weights, tmp_path, capsys):
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    photo(folder / "a.png")
+    photo(folder / "b.png", seed=1)
+    full, lean = tmp_path / "full", tmp_path / "lean"
+    assert predict(weights, folder, "--out", full) == 0
+    assert predict(weights, folder, "--out", lean, "--outputs", "json, depth") == 0
+    names = sorted(p.name for p in lean.iterdir())
+    assert names == ["a.json", "a_depth.npy", "b.json", "b_depth.npy"]
+    for stem in "ab":  # the same photo gives the same files whatever else is written
+        depth = np.load(lean / f"{stem}_depth.npy")
+        assert np.array_equal(np.load(full / f"{stem}_depth.npy"), depth)
+        record = json.loads((lean / f"{stem}.json").read_text())
+        assert record["outputs"] == {"depth_npy": f"{stem}_depth.npy", "json": f"{stem}.json"}
+        full_record = json.loads((full / f"{stem}.json").read_text())
+        assert full_record["plane"] == record["plane"]
+    assert predict(weights, folder, "--out", tmp_path / "bad", "--outputs", "depth,video") != 0
+    err = capsys.readouterr().err
+    assert "unknown video" in err and not (tmp_path / "bad").exists()
+    assert predict(weights, folder, "--out", tmp_path / "none", "--outputs", ",") != 0
+    assert "nothing chosen" in capsys.readouterr().err
+
+
 def test_predict_refine_runs(weights, tmp_path):
     image = photo(tmp_path / "lake.png")
     assert predict(weights, image, "--out", tmp_path / "o", "--refine", 2) == 0

@@ -194,6 +194,12 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--ply-stride", type=int, default=1, help="keep every N-th row/column in PLY")
     p.add_argument(
+        "--outputs", default="all", metavar="LIST",
+        help="comma-separated outputs to write per photo: depth (NAME_depth.npy), png "
+        "(NAME_depth.png, colour with a colour bar), mask (NAME_mask.png), ply (NAME.ply), "
+        "json (NAME.json), figure (NAME_figure.png); default: all",
+    )  # fmt: skip
+    p.add_argument(
         "--runtime", choices=["torch", "onnx"], default="torch",
         help="run the networks with PyTorch (default) or onnxruntime (exported in memory)",
     )  # fmt: skip
@@ -202,7 +208,7 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
 
 
 def _run_predict(args: argparse.Namespace) -> int:
-    from reflectdepth.outputs import find_images, predict_files
+    from reflectdepth.outputs import find_images, parse_outputs, predict_files
     from reflectdepth.predictor import Predictor
 
     _positive_float("--camera-height", args.camera_height)
@@ -212,6 +218,7 @@ def _run_predict(args: argparse.Namespace) -> int:
     if args.ply_stride < 1:
         raise UserError(f"--ply-stride must be >= 1, got {args.ply_stride}")
     spec = _intrinsics_spec(args)
+    outputs = parse_outputs(args.outputs)
     if args.mask is not None and not Path(args.mask).exists():
         raise UserError(f"--mask {args.mask}: file not found")
     if args.mask is not None and Path(args.mask).is_file():
@@ -233,8 +240,7 @@ def _run_predict(args: argparse.Namespace) -> int:
         refine_lr=args.refine_lr, ply_stride=args.ply_stride,
         progress=not args.no_progress and not single,
         refine_progress=not args.no_progress and args.refine > 0, skip_bad=not single,
-        on_skip=warn,
-        meta={"weights": predictor.source or None},
+        on_skip=warn, meta={"weights": predictor.source or None}, outputs=outputs,
     )  # fmt: skip
     print(f"wrote outputs for {len(written)} image(s) to {args.out}")
     if failures:

@@ -42,6 +42,14 @@ FUSE_CONFIDENCE = 0.3
 """:func:`stereo_correction`'s ``k``: the local share of matched pixels at which the
 correction reaches half its strength (chosen with ``FUSE_SIGMA_FRACTION``)."""
 
+SGBM_MODES = {
+    "hh": cv2.STEREO_SGBM_MODE_HH,
+    "sgbm": cv2.STEREO_SGBM_MODE_SGBM,
+    "3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+}
+SGBM_MODE = "hh"
+""":func:`mirror_stereo_depth`'s default SGBM mode."""
+
 
 @dataclasses.dataclass
 class StereoDepth:
@@ -91,6 +99,7 @@ def mirror_stereo_depth(
     block_size: int = 5,
     max_depth: float = 50.0,
     uniqueness: int = 20,
+    mode: str | None = None,
 ) -> StereoDepth:
     """Depth of the dry pixels of one photo from its reflection (module docstring).
 
@@ -106,6 +115,7 @@ def mirror_stereo_depth(
         uniqueness: SGBM's uniqueness ratio (percent margin of the best cost); 20 was
             chosen on 80 of our synthetic scenes (median-scaled AbsRel of the matches 0.090
             at 22 % coverage with the true plane, against 0.113 at 26 % for 10).
+        mode: SGBM's cost aggregation, a key of ``SGBM_MODES`` (default ``SGBM_MODE``).
 
     Returns:
         :class:`StereoDepth` with the photo's z-depth per pixel (0 = none).
@@ -157,7 +167,7 @@ def mirror_stereo_depth(
         uniquenessRatio=uniqueness,
         speckleWindowSize=100,
         speckleRange=2,
-        mode=cv2.STEREO_SGBM_MODE_HH,
+        mode=SGBM_MODES[SGBM_MODE if mode is None else mode],
     )
     disp = sgbm.compute(left, right).astype(np.float32)[:, pad:].T / 16.0  # (H, W) rectified
     rows = np.arange(height, dtype=np.float32)[:, None] - disp

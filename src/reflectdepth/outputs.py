@@ -1,10 +1,13 @@
 """Files in, files out for ``predict``: image discovery in folders, user masks, and
-:func:`save_prediction`, which writes all outputs of one image or none of them;
-:func:`predict_files` runs a :class:`~reflectdepth.predictor.Predictor` over many files.
+:func:`save_prediction`, which writes the chosen outputs of one image or none of them;
+:func:`predict_files` runs a :class:`~reflectdepth.predictor.Predictor` over many files,
+reading the next photo and writing the last one's files in worker threads while the
+predictor runs.
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import os
 import shutil
@@ -75,9 +78,45 @@ OUTPUT_SUFFIXES = {
 }
 
 
-def output_paths(out_dir: PathLike, name: str) -> dict[str, Path]:
-    """The files :func:`save_prediction` writes for image ``name`` in ``out_dir``."""
-    return {key: Path(out_dir) / f"{name}{suffix}" for key, suffix in OUTPUT_SUFFIXES.items()}
+OUTPUT_NAMES = {
+    "depth": "depth_npy",
+    "png": "depth_png",
+    "mask": "mask_png",
+    "ply": "ply",
+    "json": "json",
+    "figure": "figure",
+}
+"""``--outputs`` names → keys of :data:`OUTPUT_SUFFIXES`."""
+DEFAULT_OUTPUTS = tuple(OUTPUT_NAMES)
+"""What ``predict`` writes unless ``--outputs`` says otherwise: everything."""
+
+
+def parse_outputs(text: str | Sequence[str] | None) -> tuple[str, ...]:
+    """``--outputs`` (``"depth,png"``, a list of names, ``"all"`` or ``None`` = all) → the
+    :data:`OUTPUT_NAMES` keys in their canonical order; :class:`UserError` for an unknown or
+    empty choice."""
+    if text is None:
+        return DEFAULT_OUTPUTS
+    items = text.split(",") if isinstance(text, str) else list(text)
+    names = {item.strip().lower() for item in items if item.strip()}
+    if names == {"all"}:
+        return DEFAULT_OUTPUTS
+    unknown = sorted(names - set(OUTPUT_NAMES))
+    if unknown or not names:
+        raise UserError(
+            f"--outputs: {'unknown ' + ', '.join(unknown) if unknown else 'nothing chosen'}; "
+            f"choose from {','.join(OUTPUT_NAMES)} (or all)"
+        )
+    return tuple(name for name in OUTPUT_NAMES if name in names)
+
+
+def output_paths(
+    out_dir: PathLike, name: str, outputs: Sequence[str] | None = None
+) -> dict[str, Path]:
+    """The files :func:`save_prediction` writes for image ``name`` in ``out_dir`` (keys of
+    :data:`OUTPUT_SUFFIXES`; ``outputs``: :data:`OUTPUT_NAMES` keys, ``None`` = all)."""
+    keys = [OUTPUT_NAMES[o] for o in parse_outputs(outputs)]
+    return {key: Path(out_dir) / f"{name}{OUTPUT_SUFFIXES[key]}" for key in keys}
 
 
 def save_prediction(
@@ -88,15 +127,18 @@ def save_prediction(
     meta: Mapping[str, Any] | None = None,
     ply_stride: int = 1,
     gt_depth: np.ndarray | None = None,
+    outputs: Sequence[str] | None = None,
 ) -> dict[str, Path]:
-    """Write every output of one image, or none of them.
+    """Write the outputs of one image, all of them or none.
 
-    Files (see :func:`output_paths`): ``NAME_depth.npy`` (float32 ``H×W``, ``pred.unit``),
-    ``NAME_depth.png`` (colourised depth at the input resolution with a colour bar),
-    ``NAME_mask.png`` (0/255), ``NAME.ply`` (binary coloured point cloud), ``NAME.json``
-    (:meth:`Prediction.to_json` + ``meta`` + the file names), ``NAME_figure.png``
-    (image | mask | depth, + GT depth when given). All are written into a hidden staging
-    folder inside ``out_dir`` and moved into place only when every file is complete; on any
+    ``outputs`` picks which (:data:`OUTPUT_NAMES` keys: ``depth``, ``png``, ``mask``,
+    ``ply``, ``json``, ``figure``; ``None`` = all). Files (see :func:`output_paths`):
+    ``NAME_depth.npy`` (float32 ``H×W``, ``pred.unit``), ``NAME_depth.png`` (colourised
+    depth at the input resolution with a colour bar), ``NAME_mask.png`` (0/255),
+    ``NAME.ply`` (binary coloured point cloud), ``NAME.json`` (:meth:`Prediction.to_json`
+    + ``meta`` + the names of the files written), ``NAME_figure.png`` (image | mask |
+    depth, + GT depth when given). All are written into a hidden staging folder inside
+    ``out_dir`` and moved into place only when every file is complete; on any
     error the staging folder is removed and nothing is left behind.
     """
     from reflectdepth import pointcloud, viz
@@ -104,24 +146,30 @@ def save_prediction(
     out_dir = Path(out_dir)
     if not out_dir.is_dir():
         raise UserError(f"{out_dir}: output folder does not exist")
-    final = output_paths(out_dir, name)
+    final = output_paths(out_dir, name, outputs)
     stage = out_dir / f".{name}.partial-{uuid.uuid4().hex[:8]}"
     stage.mkdir()
     try:
-        staged = output_paths(stage, name)
-        io.write_npy(staged["depth_npy"], pred.depth.astype(np.float32))
-        viz.save_depth_colorbar_png(staged["depth_png"], pred.depth, unit=_unit_label(pred))
-        io.write_mask_png(staged["mask_png"], pred.mask)
-        pointcloud.save_point_cloud(
-            staged["ply"], pred.depth, pred.K, image, stride=ply_stride, mask=pred.mask
-        )
-        record = {**pred.to_json(), **dict(meta or {})}
-        record["outputs"] = {key: path.name for key, path in final.items()}
-        io.write_json(staged["json"], record)
-        viz.save_side_by_side(
-            staged["figure"], image, pred.mask, pred.depth, unit=_unit_label(pred),
-            gt_depth=gt_depth,
-        )  # fmt: skip
+        staged = output_paths(stage, name, outputs)
+        if "depth_npy" in staged:
+            io.write_npy(staged["depth_npy"], pred.depth.astype(np.float32))
+        if "depth_png" in staged:
+            viz.save_depth_colorbar_png(staged["depth_png"], pred.depth, unit=_unit_label(pred))
+        if "mask_png" in staged:
+            io.write_mask_png(staged["mask_png"], pred.mask)
+        if "ply" in staged:
+            pointcloud.save_point_cloud(
+                staged["ply"], pred.depth, pred.K, image, stride=ply_stride, mask=pred.mask
+            )
+        if "json" in staged:
+            record = {**pred.to_json(), **dict(meta or {})}
+            record["outputs"] = {key: path.name for key, path in final.items()}
+            io.write_json(staged["json"], record)
+        if "figure" in staged:
+            viz.save_side_by_side(
+                staged["figure"], image, pred.mask, pred.depth, unit=_unit_label(pred),
+                gt_depth=gt_depth,
+            )  # fmt: skip
         for key, path in staged.items():
             os.replace(path, final[key])
     except BaseException:
@@ -183,8 +231,14 @@ def predict_files(
     skip_bad: bool = False,
     on_skip: Callable[[Path, str], None] | None = None,
     meta: Mapping[str, Any] | None = None,
+    outputs: Sequence[str] | None = None,
 ) -> tuple[list[dict[str, Path]], list[tuple[Path, str]]]:
-    """Predict every file and write its outputs (:func:`save_prediction`) into ``out_dir``.
+    """Predict every file and write its outputs (:func:`save_prediction`, ``outputs`` picks
+    them) into ``out_dir``.
+
+    One worker thread decodes the next photo and another writes the previous photo's files
+    while the predictor runs on the current one; results and errors come back in file
+    order, so the outcome equals a sequential loop's.
 
     ``progress`` shows a bar over the files, ``refine_progress`` one over each image's
     refinement steps. ``out_dir`` is created when missing (and removed again when nothing
@@ -207,13 +261,29 @@ def predict_files(
             camera_height=camera_height, fov=fov, intrinsics=intrinsics, use_exif=use_exif,
             refine_steps=refine_steps, refine_lr=refine_lr, ply_stride=ply_stride,
             progress=progress, refine_progress=refine_progress, skip_bad=skip_bad,
-            on_skip=on_skip, meta=meta,
+            on_skip=on_skip, meta=meta, outputs=parse_outputs(outputs),
         )  # fmt: skip
     finally:
         if created and not written:  # leave no empty output folder behind
             with contextlib.suppress(OSError):
                 out_dir.rmdir()
     return written, failures
+
+
+def _load_input(
+    path: Path,
+    mask: PathLike | None,
+    fov: float | None,
+    intrinsics: IntrinsicsSpec | None,
+    use_exif: bool,
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, str]:
+    """One photo's inputs: ``(image, user mask or None, K, K's source)``."""
+    image = io.read_image(path)
+    height, width = image.shape[:2]
+    check_size(width, height, str(path))
+    user_mask = load_mask_for(mask, path, width, height)
+    K, k_source = resolve_intrinsics(path, width, height, fov, intrinsics, use_exif)
+    return image, user_mask, K, k_source
 
 
 def _predict_into(
@@ -236,34 +306,51 @@ def _predict_into(
     skip_bad: bool,
     on_skip: Callable[[Path, str], None] | None,
     meta: Mapping[str, Any] | None,
+    outputs: Sequence[str],
 ) -> None:
-    iterator: Any = paths
+    bar: Any = None
     if progress:
         from tqdm import tqdm
 
-        iterator = tqdm(paths, desc="predict", unit="image")
-    for path in iterator:
-        try:
-            image = io.read_image(path)
-            height, width = image.shape[:2]
-            check_size(width, height, str(path))
-            user_mask = load_mask_for(mask, path, width, height)
-            K, k_source = resolve_intrinsics(path, width, height, fov, intrinsics, use_exif)
-            pred = predictor.predict(
-                image, K=K, mask=user_mask, camera_height=camera_height,
-                refine_steps=refine_steps, refine_lr=refine_lr,
-                progress=refine_progress,
-            )  # fmt: skip
+        bar = tqdm(total=len(paths), desc="predict", unit="image")
+    pool = concurrent.futures.ThreadPoolExecutor
+    with pool(1, "reflectdepth-read") as reader, pool(1, "reflectdepth-write") as writer:
+        load = (_load_input, mask, fov, intrinsics, use_exif)
+        ahead = reader.submit(load[0], paths[0], *load[1:]) if paths else None
+        pending: concurrent.futures.Future | None = None
+        for i, path in enumerate(paths):
+            current = ahead
+            ahead = reader.submit(load[0], paths[i + 1], *load[1:]) if i + 1 < len(paths) else None
+            try:
+                image, user_mask, K, k_source = current.result()
+                pred = predictor.predict(
+                    image, K=K, mask=user_mask, camera_height=camera_height,
+                    refine_steps=refine_steps, refine_lr=refine_lr,
+                    progress=refine_progress,
+                )  # fmt: skip
+            except UserError as exc:
+                if not skip_bad:
+                    raise
+                failures.append((path, str(exc)))
+                if on_skip is not None:
+                    on_skip(path, str(exc))
+                continue
+            finally:
+                if bar is not None:
+                    bar.update(1)
             record = {
                 "image": str(path),
                 "intrinsics_source": k_source,
                 "model": predictor.describe(),
                 **dict(meta or {}),
             }
-            written.append(save_prediction(out_dir, path.stem, image, pred, record, ply_stride))
-        except UserError as exc:
-            if not skip_bad:
-                raise
-            failures.append((path, str(exc)))
-            if on_skip is not None:
-                on_skip(path, str(exc))
+            if pending is not None:
+                written.append(pending.result())
+            pending = writer.submit(
+                save_prediction, out_dir, path.stem, image, pred, record, ply_stride,
+                outputs=outputs,
+            )  # fmt: skip
+        if pending is not None:
+            written.append(pending.result())
+    if bar is not None:
+        bar.close()
