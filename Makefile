@@ -17,7 +17,7 @@ test: install
 	$(BIN)/python -m pytest -q
 
 lint: install
-	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff check src tests benchmarks research
 
 # Train the shipped default model on synthetic data (about 1.5 h on two CPU cores).
 weights: install

@@ -8,7 +8,7 @@ water, with predicted masks and with the GT mask (oracle rows), plus each row's 
 relative to the constant baseline on the entire image (issue 4 asks for ≤ 0.6), and the
 plane-normal error of the run's last validation (its CSV log; the first 80 test images).
 ``--names A B ...`` tabulates the runs ``RUNS/A``, ``RUNS/B``, ... instead (rows labelled by
-name), e.g. ``runs/occlusion`` written by ``benchmarks/occlusion.sh``; ``--checkpoint last``
+name), e.g. ``runs/occlusion`` written by ``research/occlusion.sh``; ``--checkpoint last``
 reads ``eval_last.json`` (the final state) instead of ``eval.json`` (the exported checkpoint,
 the best by validation AbsRel).
 """

@@ -8,7 +8,7 @@ the mean over non-water pixels of ``min(min_k cost_k, tau)``: the best loss a fr
 depth could reach under that pose (no-match pixels cost ``tau``). If pitch were observable the
 score would have a clear minimum at offset 0.
 
-    python benchmarks/pitch_observability.py --data data/synth --num 12
+    python research/pitch_observability.py --data data/synth --num 12
 
 Prints one row per scene, the mean curve and the mean matched inverse depth per offset
 (:func:`matched_inverse_depth`); ``--json`` writes them.

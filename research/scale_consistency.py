@@ -10,7 +10,7 @@ Per test image (GT water mask given to the model, GT depth in (0, max_depth]):
 - ``oracle``: the same after rescaling the water's depth by the GT ratio (an oracle that
   shows the cost of the mismatch; it uses GT and is not a method).
 
-    python benchmarks/scale_consistency.py --weights SEG --weights DEPTH --num 100
+    python research/scale_consistency.py --weights SEG --weights DEPTH --num 100
 """
 
 from __future__ import annotations

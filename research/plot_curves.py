@@ -4,7 +4,7 @@ One panel per metric, one line per run; the logs of a resumed run (several ``ver
 folders) are joined by step, later versions winning. Validation metrics are whatever the
 runs validated on (``val_split`` or ``val_holdout``); say which in the caption.
 
-    python benchmarks/plot_curves.py runs/occ_full/s0 runs/occ_full/s1 \
+    python research/plot_curves.py runs/occ_full/s0 runs/occ_full/s1 \
         --labels "seed 0" "seed 1" --hline 0.532 constant --hline 0.319 "40 % bar" \
         --out docs/occlusion_curves.png
 """

@@ -10,7 +10,7 @@
 # constant baseline, twice: the run's exported best checkpoint (eval.json) and its final
 # state (eval_last.json).
 #
-#   bash benchmarks/occlusion.sh          # RUNS=runs/occlusion STEPS=500 DATA=data/synth
+#   bash research/occlusion.sh          # RUNS=runs/occlusion STEPS=500 DATA=data/synth
 #   (ends by printing both tables with benchmarks/ablation_table.py --checkpoint best|last)
 #
 # Skips finished steps (exports, evaluation JSONs) and resumes interrupted runs. One run at

@@ -18,7 +18,7 @@ per-scene affine fits of warped vs real (sRGB and linearised), the per-pixel arg
 depth scale (epipolar ambiguity), and a z-buffer occlusion mask computed from the depth map
 itself (no GT) — what a training run could use.
 
-    .venv/bin/python benchmarks/loss_landscape.py --num 8 --size 256x128
+    .venv/bin/python research/loss_landscape.py --num 8 --size 256x128
 
 Diagnostic only: it edits nothing and writes nothing unless ``--json`` is given.
 """

@@ -19,7 +19,7 @@ farthest content), and the median-scaled AbsRel of the implied depths ``s`` agai
 (non-water) and of the wrong plane's depth on the water — the depth error that a
 photometrically perfect solution under ``n̂`` carries.
 
-    python benchmarks/pitch_degeneracy.py --data data/synth --num 40
+    python research/pitch_degeneracy.py --data data/synth --num 40
 
 Pitch offsets rotate the GT normal about the camera x axis, roll offsets about z
 (``geometry.normal_from_pitch_roll``). ``--json`` writes the table.

@@ -18,10 +18,10 @@ whose window cost is PASSIM/SSIM + L1 itself. Then
 No ground truth is used by the search: this is the self-supervised loss, optimised globally
 per image. Depth is in camera-height units (plane distance 1), like the ``mirror`` PoseNet's.
 The pose search does not work (the pitch is barely observable, docs/self_supervision_findings.md
-§5), which is why this stays a benchmark script and not a package feature. Scored against GT:
+§5), which is why this stays a research script and not a package feature. Scored against GT:
 
-    python benchmarks/plane_sweep.py --pose gt --num 3       # WTA depth with the GT normal
-    python benchmarks/plane_sweep.py --pose search --num 6   # pose search, then WTA depth
+    python research/plane_sweep.py --pose gt --num 3       # WTA depth with the GT normal
+    python research/plane_sweep.py --pose search --num 6   # pose search, then WTA depth
 """
 
 from __future__ import annotations
