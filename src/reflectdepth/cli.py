@@ -13,7 +13,7 @@ import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from reflectdepth import DEMO_SEED, __version__
 from reflectdepth.errors import UserError
@@ -201,15 +201,36 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     p.add_argument(
         "--runtime", choices=["torch", "onnx"], default="torch",
-        help="run the networks with PyTorch (default) or onnxruntime (exported in memory)",
+        help="run the networks with PyTorch (default) or onnxruntime: on the CPU without "
+        "--refine the whole pipeline then runs without torch (a 2x faster start; the graphs "
+        "are exported once into ~/.cache/reflectdepth or $REFLECTDEPTH_CACHE)",
     )  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_predict)
 
 
+def _predictor(args: argparse.Namespace) -> Any:
+    """``predict``'s predictor: the torch-free :class:`~reflectdepth.lean.LeanPredictor` for
+    ``--runtime onnx`` on the CPU without ``--refine``, else the torch
+    :class:`~reflectdepth.predictor.Predictor`."""
+    if args.runtime == "onnx" and args.refine == 0 and str(args.device) == "cpu":
+        from reflectdepth.lean import LeanPredictor
+
+        choices = {key: getattr(args, key, None) for key in ("plane", "level", "fuse")}
+
+        def log(line: str) -> None:
+            print(f"reflectdepth: {line}", file=sys.stderr)
+
+        return LeanPredictor.from_weights(args.weights, args.size, log=log, **choices)
+    from reflectdepth.predictor import Predictor
+
+    return Predictor.from_weights(
+        args.weights, args.device, args.size, runtime=args.runtime, **_model_kwargs(args)
+    )
+
+
 def _run_predict(args: argparse.Namespace) -> int:
     from reflectdepth.outputs import find_images, parse_outputs, predict_files
-    from reflectdepth.predictor import Predictor
 
     _positive_float("--camera-height", args.camera_height)
     if args.refine < 0:
@@ -226,9 +247,7 @@ def _run_predict(args: argparse.Namespace) -> int:
 
         read_mask(args.mask)  # an unreadable mask fails before anything is written
     files = find_images(args.inputs)
-    predictor = Predictor.from_weights(
-        args.weights, args.device, args.size, runtime=args.runtime, **_model_kwargs(args)
-    )
+    predictor = _predictor(args)
     single = len(files) == 1
 
     def warn(path: Path, message: str) -> None:

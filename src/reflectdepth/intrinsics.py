@@ -14,9 +14,8 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-import torch
 
-from reflectdepth import geometry, io
+from reflectdepth import io
 from reflectdepth.errors import UserError
 
 PathLike = str | os.PathLike
@@ -34,9 +33,41 @@ def intrinsics_from_fov(width: int, height: int, fov_deg: float) -> np.ndarray:
     return np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1]], np.float64)
 
 
+DEFAULT_FOCAL_FRACTION = 0.58
+"""``fx = fy`` of the default intrinsics as a fraction of the width (DESIGN §2; the value of
+:data:`reflectdepth.geometry.DEFAULT_FOCAL_FRACTION`, here without importing torch)."""
+
+
 def default_intrinsics(width: int, height: int) -> np.ndarray:
-    """The documented default (DESIGN §2): ``fx = fy = 0.58·W``, centred; 3×3 float64."""
-    return geometry.default_intrinsics(width, height, dtype=torch.float64)[0].numpy()
+    """The documented default (DESIGN §2): ``fx = fy = 0.58·W``, centred; 3×3 float64
+    (:func:`reflectdepth.geometry.default_intrinsics` in NumPy)."""
+    if width < 1 or height < 1:
+        raise ValueError(f"width and height must be >= 1, got {width}, {height}")
+    f = DEFAULT_FOCAL_FRACTION * width
+    return np.array(
+        [[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]], np.float64
+    )
+
+
+def scale_K(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
+    """``K`` (3×3) of the image resized by ``sx = W'/W``, ``sy = H'/H``: the convention of
+    :func:`reflectdepth.geometry.scale_intrinsics` (pixel edges scale: ``fx' = sx·fx``,
+    ``cx' = sx·(cx + 0.5) − 0.5``, skew scales by ``sx``), in NumPy float64."""
+    K = np.asarray(K, np.float64)
+    A = np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
+    return A @ K
+
+
+def pixel_rays(K: np.ndarray, height: int, width: int, dtype: type = np.float64) -> np.ndarray:
+    """``K⁻¹ [u, v, 1]ᵀ`` of every pixel, ``(3, H, W)`` with unit z, in ``dtype``: the
+    closed form of :func:`reflectdepth.geometry.backproject`'s rays (the same operations, so
+    float64 results are identical), in NumPy."""
+    K = np.asarray(K, dtype)
+    v, u = np.mgrid[0:height, 0:width].astype(dtype)
+    fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    y = (v - cy) / fy
+    x = (u - cx - skew * y) / fx
+    return np.stack([x, y, np.ones_like(x)])
 
 
 def exif_focal_35mm(path: PathLike) -> float | None:
@@ -95,8 +126,7 @@ class IntrinsicsSpec:
         cy = (ref_h - 1) / 2.0 if self.cy is None else self.cy
         K = np.array([[self.fx, self.skew, cx], [0, self.fy, cy], [0, 0, 1]], np.float64)
         if (ref_w, ref_h) != (width, height):
-            K_t = torch.as_tensor(K)[None]
-            K = geometry.scale_intrinsics(K_t, width / ref_w, height / ref_h)[0].numpy()
+            K = scale_K(K, width / ref_w, height / ref_h)
         return K
 
 

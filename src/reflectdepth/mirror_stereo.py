@@ -47,8 +47,13 @@ SGBM_MODES = {
     "sgbm": cv2.STEREO_SGBM_MODE_SGBM,
     "3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
 }
-SGBM_MODE = "hh"
-""":func:`mirror_stereo_depth`'s default SGBM mode."""
+SGBM_MODE = "3way"
+""":func:`mirror_stereo_depth`'s default SGBM mode: OpenCV's three-way, multi-threaded
+variant of semi-global matching. Chosen on 120 held-out synthetic scenes (60 each of
+generators 1 and 2, ``reflectdepth synth --seed 7``) with the shipped model's defaults:
+``evaluate`` AbsRel non-reflective 0.1199 / 0.1448 and water 0.0498 / 0.0938 against the full
+eight-path ``"hh"`` mode's 0.1194 / 0.1453 and 0.0502 / 0.0945, at a seventh of its time
+(47 against 323 ms for a 512×512 pair with 256 disparities on two cores; BENCHMARKS.md)."""
 
 
 @dataclasses.dataclass

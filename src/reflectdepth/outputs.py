@@ -21,7 +21,7 @@ import numpy as np
 from reflectdepth import io
 from reflectdepth.errors import UserError
 from reflectdepth.intrinsics import IntrinsicsSpec, resolve_intrinsics
-from reflectdepth.predict_steps import check_size
+from reflectdepth.predict_inputs import check_size
 from reflectdepth.prediction import Prediction
 
 if TYPE_CHECKING:
@@ -89,6 +89,10 @@ OUTPUT_NAMES = {
 """``--outputs`` names → keys of :data:`OUTPUT_SUFFIXES`."""
 DEFAULT_OUTPUTS = tuple(OUTPUT_NAMES)
 """What ``predict`` writes unless ``--outputs`` says otherwise: everything."""
+PNG_LEVEL = 1
+"""zlib level of ``predict``'s PNGs (lossless at any level): level 1 encodes the figure of a
+512x256 photo about 3x faster than Pillow's default 6 (58 against 173 ms here) for somewhat
+larger files."""
 
 
 def parse_outputs(text: str | Sequence[str] | None) -> tuple[str, ...]:
@@ -154,9 +158,11 @@ def save_prediction(
         if "depth_npy" in staged:
             io.write_npy(staged["depth_npy"], pred.depth.astype(np.float32))
         if "depth_png" in staged:
-            viz.save_depth_colorbar_png(staged["depth_png"], pred.depth, unit=_unit_label(pred))
+            viz.save_depth_colorbar_png(
+                staged["depth_png"], pred.depth, _unit_label(pred), compress_level=PNG_LEVEL
+            )
         if "mask_png" in staged:
-            io.write_mask_png(staged["mask_png"], pred.mask)
+            io.write_mask_png(staged["mask_png"], pred.mask, PNG_LEVEL)
         if "ply" in staged:
             pointcloud.save_point_cloud(
                 staged["ply"], pred.depth, pred.K, image, stride=ply_stride, mask=pred.mask
@@ -168,7 +174,7 @@ def save_prediction(
         if "figure" in staged:
             viz.save_side_by_side(
                 staged["figure"], image, pred.mask, pred.depth, unit=_unit_label(pred),
-                gt_depth=gt_depth,
+                gt_depth=gt_depth, compress_level=PNG_LEVEL,
             )  # fmt: skip
         for key, path in staged.items():
             os.replace(path, final[key])

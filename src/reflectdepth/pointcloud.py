@@ -1,8 +1,8 @@
 """Coloured point clouds from depth maps, as binary PLY files (via ``plyfile``).
 
-:func:`depth_to_points` back-projects a z-depth map with ``K``
-(:func:`reflectdepth.geometry.backproject`: ``X = D(u, v)·K⁻¹[u, v, 1]ᵀ``, OpenCV camera frame
-x right, y down, z forward, in the depth's unit) and keeps the pixels with valid depth
+:func:`depth_to_points` back-projects a z-depth map with ``K`` (``X = D(u, v)·K⁻¹[u, v, 1]ᵀ``
+as :func:`reflectdepth.geometry.backproject`, in NumPy; OpenCV camera frame x right, y down,
+z forward, in the depth's unit) and keeps the pixels with valid depth
 (finite, > 0). :func:`write_ply` writes vertices ``x, y, z`` (float32), ``red, green, blue``
 (uint8) and optionally ``water`` (uint8, 1 = water pixel) atomically; :func:`read_ply` reads
 them back.
@@ -14,9 +14,9 @@ import os
 from pathlib import Path
 
 import numpy as np
-import torch
 
-from reflectdepth import geometry, io
+from reflectdepth import io
+from reflectdepth.intrinsics import pixel_rays
 
 PathLike = str | os.PathLike
 
@@ -51,9 +51,7 @@ def depth_to_points(
         if arr is not None and np.asarray(arr).shape != shape:
             raise ValueError(f"{name} must have shape {shape}, got {np.asarray(arr).shape}")
     clean = np.where(np.isfinite(depth) & (depth > 0), depth, np.float32(0.0))
-    K_t = torch.as_tensor(np.asarray(K, dtype=np.float64))[None]
-    pts = geometry.backproject(torch.from_numpy(clean.astype(np.float64))[None, None], K_t)
-    pts = pts[0].permute(1, 2, 0).numpy()  # (H, W, 3)
+    pts = (pixel_rays(K, h, w) * clean.astype(np.float64)).transpose(1, 2, 0)  # (H, W, 3)
     keep = np.zeros((h, w), bool)
     keep[::stride, ::stride] = True
     keep &= clean > 0

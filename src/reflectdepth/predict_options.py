@@ -4,9 +4,15 @@ defaults (threshold, refinement learning rates, the shipped weights) and how the
 
 from __future__ import annotations
 
-import torch
+import importlib.resources
+from collections.abc import Mapping, MutableMapping
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from reflectdepth.errors import UserError
+
+if TYPE_CHECKING:  # torch is imported when a device is resolved (the onnx path needs none)
+    import torch
 
 #: Smallest image side (pixels) accepted, for the input and for the network size: the
 #: PoseNet's ResNet18 reduces by 32 and the U-Net pads to a multiple of 16.
@@ -33,8 +39,35 @@ NO_DEFAULT_MODEL = (
 )
 
 
+def default_weights_path() -> Path:
+    """The shipped default model (``reflectdepth/weights/default.safetensors``)."""
+    return Path(str(importlib.resources.files("reflectdepth").joinpath(DEFAULT_WEIGHTS)))
+
+
+def bundle_defaults(config: Mapping[str, Any], options: MutableMapping[str, Any]) -> float | None:
+    """Fill the ``plane``, ``level``, ``refine`` and ``fuse`` entries of ``options`` that are
+    ``None`` or missing from a weights bundle's JSON ``config``: its ``"predict"`` entry, else
+    what the model was trained with (a model trained on the reflection plane or the
+    photometric level uses it). Returns the bundle's water threshold (``None`` = default)."""
+    train = config.get("train_config") or {}
+    defaults = config.get("predict") or {}
+    if options.get("plane") is None:
+        trained_on = train.get("pose_source") == "reflection"
+        options["plane"] = defaults.get("plane", "reflection" if trained_on else "network")
+    if options.get("level") is None:
+        options["level"] = str(defaults.get("level", train.get("depth_level", "network")))
+    if options.get("refine") is None:
+        options["refine"] = str(defaults.get("refine", "photometric"))
+    if options.get("fuse") is None:
+        options["fuse"] = str(defaults.get("fuse", "none"))
+    threshold = train.get("seg_threshold", train.get("threshold"))
+    return None if threshold is None else float(threshold)
+
+
 def resolve_device(device: str | torch.device) -> torch.device:
     """``torch.device`` for ``device``; :class:`UserError` when it is unknown or unavailable."""
+    import torch
+
     try:
         dev = torch.device(device)
     except (RuntimeError, TypeError):

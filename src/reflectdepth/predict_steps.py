@@ -9,7 +9,6 @@ batch and the refinement also read the predictor itself (its device, networks an
 from __future__ import annotations
 
 import copy
-import math
 import os
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
@@ -18,10 +17,17 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from reflectdepth import geometry, io
+from reflectdepth import geometry
 from reflectdepth.errors import UserError
 from reflectdepth.intrinsics import default_intrinsics
-from reflectdepth.predict_options import MIN_SIDE, REFINE_LR, REFINE_STEREO_LR
+from reflectdepth.predict_inputs import (  # noqa: F401 (load_image, check_heights: API here)
+    as_uint8_image,
+    check_heights,
+    check_K,
+    check_size,
+    load_image,
+)
+from reflectdepth.predict_options import REFINE_LR, REFINE_STEREO_LR
 from reflectdepth.prediction import Prediction
 
 if TYPE_CHECKING:
@@ -31,44 +37,6 @@ PathLike = str | os.PathLike
 
 # --------------------------------------------------------------------------------------------
 # inputs
-
-
-def _asimage_to_uint8(image: Any, where: str) -> np.ndarray:
-    """``uint8 (H, W, 3)`` from an array (gray, RGBA and 16-bit accepted)."""
-    arr = np.asarray(image)
-    if arr.ndim == 2:
-        arr = arr[:, :, None]
-    if arr.ndim != 3 or arr.shape[2] not in (1, 3, 4):
-        raise UserError(f"{where}: expected an H×W×3 image, got shape {arr.shape}")
-    arr = arr[:, :, :3] if arr.shape[2] >= 3 else np.repeat(arr, 3, axis=2)
-    if arr.dtype == np.uint16:
-        arr = np.clip(np.rint(arr / 257.0), 0, 255)
-    elif arr.dtype.kind == "f":
-        arr = np.clip(np.rint(np.nan_to_num(arr) * 255.0), 0, 255)
-    elif arr.dtype != np.uint8:
-        raise UserError(f"{where}: unsupported image dtype {arr.dtype}")
-    return np.ascontiguousarray(arr.astype(np.uint8))
-
-
-def check_size(width: int, height: int, where: str) -> None:
-    if width < MIN_SIDE or height < MIN_SIDE:
-        raise UserError(
-            f"{where}: image is {width}x{height} pixels, too small for the networks "
-            f"(at least {MIN_SIDE}x{MIN_SIDE})"
-        )
-
-
-def _check_K(K: Any, where: str) -> np.ndarray:
-    K = np.asarray(K, dtype=np.float64)
-    if K.shape != (3, 3) or not np.isfinite(K).all() or not (K[0, 0] > 0 and K[1, 1] > 0):
-        raise UserError(f"{where}: K must be a finite 3x3 matrix with fx, fy > 0")
-    return K
-
-
-def check_heights(heights: Sequence[float | None]) -> None:
-    for hgt in heights:
-        if hgt is not None and not (math.isfinite(hgt) and hgt > 0):
-            raise UserError(f"camera height must be a positive number of metres, got {hgt}")
 
 
 def image_to_uint8(image: torch.Tensor) -> np.ndarray:
@@ -83,14 +51,6 @@ def unit_normal(normal: Sequence[float]) -> torch.Tensor:
     if n.numel() != 3 or not torch.isfinite(n).all() or float(n.norm()) < 1e-9:
         raise UserError(f"plane normal must be 3 finite numbers, not all zero, got {normal!r}")
     return (n / n.norm()).float()
-
-
-def load_image(image: np.ndarray | PathLike) -> tuple[np.ndarray, str]:
-    """``(uint8 (H, W, 3) RGB, where)`` of an image array or file (``where`` names it
-    in errors)."""
-    if isinstance(image, str | os.PathLike):
-        return io.read_image(image), str(image)
-    return _asimage_to_uint8(image, "image"), "image"
 
 
 def batch_inputs(
@@ -111,7 +71,7 @@ def batch_inputs(
     masks = list(masks) if masks is not None else [None] * n
     if len(Ks) != n or len(masks) != n:
         raise ValueError("one K and one mask entry (or None) per image")
-    K_list = [default_intrinsics(w, h) if K is None else _check_K(K, where) for K in Ks]
+    K_list = [default_intrinsics(w, h) if K is None else check_K(K, where) for K in Ks]
     x = torch.from_numpy(np.stack(rgbs)).to(predictor.device).permute(0, 3, 1, 2).float() / 255.0
     K_t = torch.as_tensor(np.stack(K_list), dtype=torch.float64, device=predictor.device)
     if all(m is None for m in masks):

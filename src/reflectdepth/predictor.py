@@ -29,7 +29,6 @@ and refinement) are in :mod:`reflectdepth.predict_steps`; the options' values an
 from __future__ import annotations
 
 import contextlib
-import importlib.resources
 import math
 import os
 from collections.abc import Mapping, Sequence
@@ -40,12 +39,11 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from reflectdepth import geometry, predict_steps
+from reflectdepth import geometry, predict_options, predict_steps
 from reflectdepth.errors import UserError
 from reflectdepth.predict_options import (
     AUTO_PRECISION,
     DEFAULT_THRESHOLD,
-    DEFAULT_WEIGHTS,
     FUSE_SOURCES,
     LEVEL_SOURCES,
     NO_DEFAULT_MODEL,
@@ -53,6 +51,7 @@ from reflectdepth.predict_options import (
     PRECISIONS,
     REFINE_OBJECTIVES,
     RUNTIMES,
+    bundle_defaults,
     resolve_device,
     resolve_precision,
 )
@@ -70,7 +69,7 @@ def _one_of(name: str, value: str, choices: tuple[str, ...]) -> str:
 
 def default_weights_path() -> Path:
     """The shipped default model (``reflectdepth/weights/default.safetensors``)."""
-    return Path(str(importlib.resources.files("reflectdepth").joinpath(DEFAULT_WEIGHTS)))
+    return predict_options.default_weights_path()
 
 
 class Predictor:
@@ -212,21 +211,9 @@ class Predictor:
         size = network_size
         if size is None and config.get("input_size"):
             size = tuple(int(v) for v in config["input_size"])
-        train = config.get("train_config") or {}
+        trained_threshold = bundle_defaults(config, options)
         if threshold is None:
-            threshold = float(train.get("seg_threshold", train.get("threshold", DEFAULT_THRESHOLD)))
-        # defaults: the bundle's "predict" entry, else what the model was trained with (a
-        # model trained on the reflection plane or the photometric level uses it)
-        defaults = config.get("predict") or {}
-        if options.get("plane") is None:
-            trained_on = train.get("pose_source") == "reflection"
-            options["plane"] = defaults.get("plane", "reflection" if trained_on else "network")
-        if options.get("level") is None:
-            options["level"] = str(defaults.get("level", train.get("depth_level", "network")))
-        if options.get("refine") is None:
-            options["refine"] = str(defaults.get("refine", "photometric"))
-        if options.get("fuse") is None:
-            options["fuse"] = str(defaults.get("fuse", "none"))
+            threshold = DEFAULT_THRESHOLD if trained_threshold is None else trained_threshold
         return cls(networks, size, threshold, config, [str(p) for p in paths], device, **options)
 
     # ------------------------------------------------------------------ description

@@ -129,13 +129,22 @@ def normal_from_correspondences(
     if len(p) < 2:
         return best, best_in
     rng = np.random.default_rng(seed)
-    for _ in range(iterations):
-        n = _fit(lines[rng.choice(len(p), 2, replace=False)], K_inv)
-        if normal_angle_deg(n, LEVEL) > max_tilt_deg:
-            continue
-        inliers = _offsets(K @ n, p, q) < threshold_px
-        if inliers.sum() > best_in.sum():
-            best, best_in = n, inliers
+    pairs = np.array([rng.choice(len(p), 2, replace=False) for _ in range(iterations)])
+    # all hypotheses at once: the common point of two lines is their cross product (the
+    # null vector _fit's SVD finds for two rows), as a unit normal with n_y > 0
+    normals = np.cross(lines[pairs[:, 0]], lines[pairs[:, 1]]) @ K_inv.T
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+    normals *= np.where(normals[:, 1:2] > 0, 1.0, -1.0)
+    level = np.degrees(np.arccos(np.minimum(np.abs(normals[:, 1]), 1.0)))
+    epipoles = normals @ K.T  # (S, 3)
+    toward = epipoles[:, None, :2] - p[None] * epipoles[:, None, 2:3]  # (S, N, 2)
+    step = (q - p)[None]
+    cross = np.abs(toward[..., 0] * step[..., 1] - toward[..., 1] * step[..., 0])
+    counts = cross / np.maximum(np.linalg.norm(toward, axis=2), 1e-12) < threshold_px
+    votes = np.where(level <= max_tilt_deg, counts.sum(axis=1), -1)
+    first = int(np.argmax(votes))  # the first sample with the most inliers, as the loop kept
+    if votes[first] > best_in.sum():
+        best, best_in = normals[first], counts[first]
     if best_in.sum() >= 2:
         refit = _fit(lines[best_in], K_inv)
         if normal_angle_deg(refit, LEVEL) <= max_tilt_deg:

@@ -211,11 +211,10 @@ def _import_ort() -> Any:
 
 
 def ort_providers(device: torch.device | str = "cpu") -> list[str]:
-    """onnxruntime execution providers for a torch device (CUDA when asked and available)."""
-    import torch
-
+    """onnxruntime execution providers for a device (``"cpu"``, ``"cuda"``, ``"cuda:1"`` or a
+    torch device; CUDA when asked and available)."""
     ort = _import_ort()
-    if torch.device(device).type == "cuda":
+    if str(device).split(":")[0] == "cuda":
         if "CUDAExecutionProvider" not in ort.get_available_providers():
             raise UserError(
                 "--runtime onnx --device cuda: this onnxruntime has no CUDA provider "
@@ -223,6 +222,27 @@ def ort_providers(device: torch.device | str = "cpu") -> list[str]:
             )
         return ["CUDAExecutionProvider", "CPUExecutionProvider"]
     return ["CPUExecutionProvider"]
+
+
+def onnx_session(model: str | os.PathLike | bytes, device: str = "cpu", threads: int = 0) -> Any:
+    """An onnxruntime ``InferenceSession`` of ``model`` (a ``.onnx`` file or its bytes) set up
+    as the predictor runs it: ``threads`` intra-op threads (0 = onnxruntime's choice), one
+    inter-op thread, no spinning, all graph optimisations. Needs no torch. Raises
+    :class:`UserError` when onnxruntime is missing or cannot load the model."""
+    ort = _import_ort()
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = int(threads)
+    options.inter_op_num_threads = 1
+    # Spinning worker threads would steal the cores from the torch ops that run between
+    # two sessions in the pipeline (measured: 262 -> 49 ms per 256x128 predict).
+    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    source = model if isinstance(model, bytes) else str(Path(model))
+    try:
+        return ort.InferenceSession(source, sess_options=options, providers=ort_providers(device))
+    except Exception as exc:  # noqa: BLE001 - onnxruntime raises its own exception types
+        where = "ONNX model" if isinstance(model, bytes) else str(model)
+        raise UserError(f"{where}: onnxruntime cannot load it: {exc}") from None
 
 
 class OnnxNetwork:
@@ -241,22 +261,8 @@ class OnnxNetwork:
     ) -> None:  # fmt: skip
         import torch
 
-        ort = _import_ort()
-        options = ort.SessionOptions()
-        options.intra_op_num_threads = threads or torch.get_num_threads()
-        options.inter_op_num_threads = 1
-        # Spinning worker threads would steal the cores from the torch ops that run between
-        # two sessions in the pipeline (measured: 262 -> 49 ms per 256x128 predict).
-        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        source = model if isinstance(model, bytes) else str(Path(model))
-        try:
-            self.session = ort.InferenceSession(
-                source, sess_options=options, providers=ort_providers(device)
-            )
-        except Exception as exc:  # noqa: BLE001 - onnxruntime raises its own exception types
-            where = "ONNX model" if isinstance(model, bytes) else str(model)
-            raise UserError(f"{where}: onnxruntime cannot load it: {exc}") from None
+        threads = threads or torch.get_num_threads()
+        self.session = onnx_session(model, str(torch.device(device)), threads)
         self.device = torch.device(device)
         self.input_names = [i.name for i in self.session.get_inputs()]
         self.output_names = [o.name for o in self.session.get_outputs()]

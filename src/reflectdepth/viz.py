@@ -91,11 +91,14 @@ def save_side_by_side(
     unit: str = "m",
     titles: Sequence[str] = ("image", "water mask", "depth"),
     gt_depth: np.ndarray | None = None,
+    compress_level: int | None = None,
 ) -> None:
-    """Save :func:`side_by_side` as a PNG, atomically."""
-    from reflectdepth.io import write_image_png
+    """Save :func:`side_by_side` as a PNG, atomically (``compress_level``: zlib level,
+    default :data:`reflectdepth.io.DEFAULT_PNG_COMPRESS_LEVEL`)."""
+    from reflectdepth.io import DEFAULT_PNG_COMPRESS_LEVEL, write_image_png
 
-    write_image_png(path, side_by_side(image, mask, depth, unit, titles, gt_depth))
+    level = DEFAULT_PNG_COMPRESS_LEVEL if compress_level is None else compress_level
+    write_image_png(path, side_by_side(image, mask, depth, unit, titles, gt_depth), level)
 
 
 PANEL_WIDTH = 480
@@ -252,12 +255,18 @@ def depth_with_colorbar(depth: np.ndarray, unit: str = "m", cmap: str = "magma_r
 
 
 def save_depth_colorbar_png(
-    path: str | Path, depth: np.ndarray, unit: str = "m", cmap: str = "magma_r"
+    path: str | Path,
+    depth: np.ndarray,
+    unit: str = "m",
+    cmap: str = "magma_r",
+    compress_level: int | None = None,
 ) -> None:
-    """Write :func:`depth_with_colorbar` as an 8-bit PNG, atomically."""
-    from reflectdepth.io import write_image_png
+    """Write :func:`depth_with_colorbar` as an 8-bit PNG, atomically (``compress_level`` as
+    in :func:`save_side_by_side`)."""
+    from reflectdepth.io import DEFAULT_PNG_COMPRESS_LEVEL, write_image_png
 
-    write_image_png(path, depth_with_colorbar(depth, unit, cmap))
+    level = DEFAULT_PNG_COMPRESS_LEVEL if compress_level is None else compress_level
+    write_image_png(path, depth_with_colorbar(depth, unit, cmap), level)
 
 
 def _pyplot():  # noqa: ANN202 (matplotlib.pyplot)

@@ -1,0 +1,470 @@
+"""``predict`` without PyTorch: the shipped pipeline on onnxruntime, NumPy and OpenCV.
+
+Importing torch takes 1.5–3 s on a two-core machine (its operator registrations, before any
+work), which alone breaks a two-second start. :class:`LeanPredictor` runs the three networks
+as ONNX graphs in onnxruntime and every other step of
+:meth:`Predictor.predict <reflectdepth.predictor.Predictor.predict>` in NumPy/OpenCV, for one
+image at a time, in the same order:
+
+1. resize to the network size (bilinear, antialiased: Pillow's filter, the one torch's
+   ``antialias=True`` reproduces) and ``K`` with it (:func:`~reflectdepth.intrinsics.scale_K`);
+2. segmentation (water at ``prob >= threshold``), depth of the real image, pose of
+   ``(real, flipped)``, the plane ``n·X = d``;
+3. the normal from the reflection where the options say so, with the same plausibility
+   checks (:mod:`reflectdepth.reflection_plane`); the stereo depth, level and fusion of
+   :mod:`reflectdepth.mirror_stereo` (already NumPy);
+4. up-sampling (bilinear, half-pixel centres: OpenCV's ``INTER_LINEAR`` equals torch's
+   ``align_corners=False``) and the plane completion ``z = d / (n·K⁻¹[u, v, 1])`` on water
+   pixels whose ray meets the plane, clipped to the depth net's ``max_depth``.
+
+The results equal the torch path's to float rounding (tests/test_lean.py compares them), not
+bit for bit. Photos whose level falls back to the photometric sweep (fewer than 50 stereo
+matches) import torch for that step only; refinement (``--refine``) needs the torch
+:class:`~reflectdepth.predictor.Predictor`.
+
+The ONNX graphs come from a cache (:func:`onnx_folder`): the first use of a weights file
+exports its networks with torch (:func:`reflectdepth.export.export_onnx`, a few seconds) into
+``$REFLECTDEPTH_CACHE/onnx/KEY/`` (default ``~/.cache/reflectdepth``), keyed by the weights
+files' paths, sizes and modification times and the package version; later runs load the
+graphs with no torch at all.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import shutil
+import uuid
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from reflectdepth import __version__
+from reflectdepth.errors import UserError
+from reflectdepth.intrinsics import default_intrinsics, pixel_rays, scale_K
+from reflectdepth.predict_inputs import check_heights, check_K, check_size, load_image
+from reflectdepth.predict_options import (
+    DEFAULT_THRESHOLD,
+    FUSE_SOURCES,
+    LEVEL_SOURCES,
+    NO_DEFAULT_MODEL,
+    PLANE_SOURCES,
+    bundle_defaults,
+    default_weights_path,
+)
+from reflectdepth.prediction import Prediction
+
+PathLike = str | os.PathLike
+CACHE_ENV = "REFLECTDEPTH_CACHE"
+RAY_EPS = 1e-6
+""":data:`reflectdepth.geometry.RAY_EPS`: rays with ``n·r`` at or below it miss the plane."""
+
+
+# --------------------------------------------------------------------------------------------
+# the ONNX cache
+
+
+def cache_root() -> Path:
+    """``$REFLECTDEPTH_CACHE``, else ``$XDG_CACHE_HOME/reflectdepth``, else
+    ``~/.cache/reflectdepth``."""
+    if os.environ.get(CACHE_ENV):
+        return Path(os.environ[CACHE_ENV])
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "reflectdepth"
+
+
+def weights_paths(path: PathLike | Sequence[PathLike] | None) -> list[Path]:
+    """The weights files ``predict --weights`` names (``None`` = the shipped model)."""
+    if path is None:
+        default = default_weights_path()
+        if not default.is_file():
+            raise UserError(NO_DEFAULT_MODEL)
+        return [default]
+    if isinstance(path, str | os.PathLike):
+        return [Path(path)]
+    return [Path(p) for p in path]
+
+
+def cache_key(paths: Sequence[Path]) -> str:
+    """Key of the ONNX export of ``paths``: their resolved paths, sizes and modification
+    times (and those of their ``.json``), and the package version."""
+    digest = hashlib.sha256(__version__.encode())
+    for path in paths:
+        for file in (path, path.with_suffix(".json")):
+            try:
+                st = file.resolve().stat()
+            except OSError:
+                raise UserError(f"{file}: file not found") from None
+            digest.update(f"{file.resolve()}|{st.st_size}|{st.st_mtime_ns};".encode())
+    return digest.hexdigest()[:20]
+
+
+def onnx_folder(paths: Sequence[Path], log: Any = None) -> Path:
+    """The folder with ``segmentation.onnx``, ``depth.onnx``, ``pose.onnx`` and ``onnx.json``
+    (with the bundle's config) of the weights ``paths``; exported with torch on first use.
+    ``log`` (a callable taking a line) hears about an export."""
+    folder = cache_root() / "onnx" / cache_key(paths)
+    if (folder / "onnx.json").is_file():
+        return folder
+    if log is not None:
+        log(f"exporting the networks to ONNX once (cached in {folder})")
+    from reflectdepth.export import export_onnx
+    from reflectdepth.training.export import load_merged
+
+    networks, config = load_merged(list(paths))
+    if "depth" not in networks or "pose" not in networks:
+        raise UserError(f"{', '.join(map(str, paths))}: no depth or pose network in the weights")
+    tmp = folder.with_name(f".{folder.name}.tmp-{uuid.uuid4().hex[:8]}")
+    try:
+        export_onnx(tmp, networks, meta={"bundle": config, "weights": [str(p) for p in paths]})
+        try:
+            os.replace(tmp, folder)
+        except OSError:  # another process exported the same weights first
+            if not (folder / "onnx.json").is_file():
+                raise
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return folder
+
+
+# --------------------------------------------------------------------------------------------
+# NumPy counterparts of the torch steps
+
+
+def resize_antialiased(x: np.ndarray, width: int, height: int) -> np.ndarray:
+    """``float32 (C, H, W)`` → ``(C, height, width)``, bilinear with Pillow's antialiasing
+    (the filter torch's ``interpolate(..., antialias=True)`` follows)."""
+    from PIL import Image
+
+    out = [
+        np.asarray(Image.fromarray(c, mode="F").resize((width, height), Image.Resampling.BILINEAR))
+        for c in np.asarray(x, np.float32)
+    ]
+    return np.stack(out).astype(np.float32)
+
+
+def resize_bilinear(x: np.ndarray, width: int, height: int) -> np.ndarray:
+    """``float32 (H, W)`` → ``(height, width)``, bilinear with half-pixel centres (torch's
+    ``align_corners=False``, no antialiasing)."""
+    if x.shape == (height, width):
+        return x.astype(np.float32, copy=True)
+    return cv2.resize(x.astype(np.float32), (width, height), interpolation=cv2.INTER_LINEAR)
+
+
+def flip_vertical(x: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """The virtual camera's image ``I(u, 2·cy − v)`` of ``x`` ``(C, H, W)``: a row flip when
+    ``cy`` is the centre row, else bilinear rows with zeros outside
+    (:func:`reflectdepth.geometry.flip_vertical`)."""
+    h, w = x.shape[-2:]
+    cy = float(K[1, 2])
+    if abs(cy - (h - 1) / 2.0) <= 1e-4:
+        return np.ascontiguousarray(x[:, ::-1])
+    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    rows = (2.0 * cy - v).astype(np.float32)
+    return np.stack(
+        [cv2.remap(c, u, rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT) for c in x]
+    )
+
+
+def plane_depth(normal: np.ndarray, distance: float, K: np.ndarray, h: int, w: int) -> np.ndarray:
+    """``float32 (H, W)`` z-depth of the plane ``n·X = d`` (0 where the ray misses it):
+    :func:`reflectdepth.geometry.plane_depth` in float32, as the predictor computes it."""
+    rays = pixel_rays(np.asarray(K, np.float32), h, w, np.float32)
+    n = np.asarray(normal, np.float32)
+    denom = n[0] * rays[0] + n[1] * rays[1] + n[2] * rays[2]
+    hits = denom > RAY_EPS
+    return np.where(hits, np.float32(distance) / np.maximum(denom, RAY_EPS), 0).astype(np.float32)
+
+
+# --------------------------------------------------------------------------------------------
+# the predictor
+
+
+class LeanPredictor:
+    """Image → :class:`Prediction` on onnxruntime (module docstring); one image at a time.
+
+    Build it with :meth:`from_weights`. ``plane``, ``level`` and ``fuse`` as in
+    :class:`~reflectdepth.predictor.Predictor` (``None`` = the bundle's defaults).
+    """
+
+    runtime = "onnx"
+    precision = "fp32"
+
+    def __init__(
+        self,
+        folder: PathLike,
+        source: Sequence[str] = (),
+        network_size: tuple[int, int] | None = None,
+        threshold: float | None = None,
+        *,
+        plane: str | None = None,
+        level: str | None = None,
+        fuse: str | None = None,
+        threads: int = 0,
+    ) -> None:
+        from reflectdepth.runtime import onnx_session
+
+        folder = Path(folder)
+        manifest = json.loads((folder / "onnx.json").read_text())
+        self.config: dict[str, Any] = dict(manifest.get("bundle") or {})
+        self.networks_config = {k: v["config"] for k, v in manifest["networks"].items()}
+        self.max_depth = float(manifest["networks"]["depth"].get("max_depth", math.inf))
+        self.sessions = {
+            name: onnx_session(folder / entry["file"], "cpu", threads)
+            for name, entry in manifest["networks"].items()
+        }
+        options: dict[str, Any] = {"plane": plane, "level": level, "fuse": fuse}
+        trained = bundle_defaults(self.config, options)
+        for name, choices in (("plane", PLANE_SOURCES), ("level", LEVEL_SOURCES),
+                              ("fuse", FUSE_SOURCES)):  # fmt: skip
+            if options[name] not in choices:
+                raise UserError(
+                    f"{name} must be one of {', '.join(choices)}, got {options[name]!r}"
+                )
+        self.plane, self.level, self.fuse = options["plane"], options["level"], options["fuse"]
+        if threshold is None:
+            threshold = DEFAULT_THRESHOLD if trained is None else trained
+        if not 0.0 < threshold < 1.0:
+            raise UserError(f"threshold must be in (0, 1), got {threshold}")
+        self.threshold = float(threshold)
+        if network_size is None and self.config.get("input_size"):
+            network_size = tuple(int(v) for v in self.config["input_size"])
+        if network_size is not None:
+            network_size = (int(network_size[0]), int(network_size[1]))
+            check_size(*network_size, "network size")
+        self.network_size = network_size
+        self.source = [str(s) for s in source]
+
+    @classmethod
+    def from_weights(
+        cls,
+        path: PathLike | Sequence[PathLike] | None = None,
+        network_size: tuple[int, int] | None = None,
+        threshold: float | None = None,
+        log: Any = None,
+        **options: Any,
+    ) -> LeanPredictor:
+        """The predictor of exported weights (as ``Predictor.from_weights``), through the
+        ONNX cache (:func:`onnx_folder`; ``log`` hears about a first export)."""
+        paths = weights_paths(path)
+        folder = onnx_folder(paths, log)
+        return cls(folder, [str(p) for p in paths], network_size, threshold, **options)
+
+    # ------------------------------------------------------------------ description
+
+    @property
+    def unit_description(self) -> str:
+        """What a relative depth of this model measures (as the torch predictor says)."""
+        pose = self.networks_config.get("pose", {})
+        if pose.get("head") == "mirror" and pose.get("distance") == "fixed":
+            return "camera heights (mirror pose, plane distance fixed to 1)"
+        return (
+            "model units (depth and plane distance share one scale; depth / distance is "
+            "in camera heights)"
+        )
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-serialisable description of the model (recorded next to outputs)."""
+        return {
+            "weights": self.source,
+            "network_size": list(self.network_size) if self.network_size else None,
+            "threshold": self.threshold,
+            "networks": {k: dict(v) for k, v in self.networks_config.items()},
+            "device": "cpu",
+            "runtime": self.runtime,
+            "precision": self.precision,
+            "plane": self.plane,
+            "level": self.level,
+            "fuse": self.fuse,
+        }
+
+    # ------------------------------------------------------------------ prediction
+
+    def _run(self, name: str, **inputs: np.ndarray) -> dict[str, np.ndarray]:
+        session = self.sessions[name]
+        feed = {k: np.ascontiguousarray(v, np.float32) for k, v in inputs.items()}
+        names = [o.name for o in session.get_outputs()]
+        return dict(zip(names, session.run(names, feed), strict=True))
+
+    def predict(
+        self,
+        image: np.ndarray | PathLike,
+        K: np.ndarray | None = None,
+        mask: np.ndarray | None = None,
+        camera_height: float | None = None,
+        refine_steps: int = 0,
+        *,
+        plane_normal: Sequence[float] | None = None,
+        refine_lr: float | None = None,
+        progress: bool = False,
+    ) -> Prediction:
+        """Depth, mask and plane of one image (arguments as ``Predictor.predict``; no
+        refinement: that needs the torch runtime)."""
+        del refine_lr, progress
+        if refine_steps:
+            raise UserError("--refine needs the torch runtime (--runtime torch)")
+        check_heights([camera_height])
+        rgb, where = load_image(image)
+        h, w = rgb.shape[:2]
+        check_size(w, h, where)
+        K = default_intrinsics(w, h) if K is None else check_K(K, where)
+        user = None
+        if mask is not None:
+            user = np.asarray(mask)
+            if user.shape != (h, w):
+                size = f"{user.shape[1]}x{user.shape[0]}" if user.ndim == 2 else str(user.shape)
+                raise UserError(f"mask of size {size} does not match the image ({where}, {w}x{h})")
+            user = user != 0
+        elif "segmentation" not in self.sessions:
+            raise UserError(
+                f"{', '.join(self.source) or 'weights'}: no segmentation network; "
+                "pass a water mask (--mask PATH)"
+            )
+        net_w, net_h = self.network_size or (w, h)
+        x = rgb.transpose(2, 0, 1).astype(np.float32) / np.float32(255.0)
+        K32 = K.astype(np.float32)
+        if (net_w, net_h) == (w, h):
+            x_n, K_n = x, K32
+        else:
+            x_n = np.clip(resize_antialiased(x, net_w, net_h), 0.0, 1.0)
+            K_n = scale_K(K32.astype(np.float64), net_w / w, net_h / h).astype(np.float32)
+        if user is not None:
+            small = cv2.resize(user.astype(np.uint8), (net_w, net_h),
+                               interpolation=cv2.INTER_NEAREST_EXACT)  # fmt: skip
+            prob_n = small.astype(np.float32)
+        else:
+            prob_n = self._run("segmentation", image=x_n[None])["prob"][0, 0]
+        mask_n = (prob_n >= self.threshold).astype(np.float32)
+        depth_n = self._run("depth", image=x_n[None], mask=mask_n[None, None])["depth"][0, 0]
+        pose = self._run(
+            "pose", real=(x_n * (1.0 - mask_n))[None], virtual=flip_vertical(x_n, K_n)[None]
+        )
+        normal = pose["normal"][0].astype(np.float32)
+        distance = float(pose["distance"][0])
+        source, checks, rejected = "network", [], None
+        if plane_normal is not None:
+            n = np.asarray(plane_normal, np.float64).reshape(-1)
+            if n.shape != (3,) or not np.isfinite(n).all() or np.linalg.norm(n) == 0:
+                raise UserError(f"plane normal must be 3 finite numbers, got {plane_normal}")
+            normal, source = (n / np.linalg.norm(n)).astype(np.float32), "given"
+        if user is not None:
+            prob, water = user.astype(np.float32), user
+        else:
+            prob = resize_bilinear(prob_n, w, h)
+            water = prob >= self.threshold
+        if self.plane == "reflection" and source == "network":
+            source, checks, rejected, normal = _reflection_normal(rgb, water, K, normal)
+        if source == "network":
+            checks = checks + _network_checks(normal, water, K)
+        stereo = None
+        if (self.level == "stereo" or self.fuse == "stereo") and source in ("reflection", "given"):
+            from reflectdepth.mirror_stereo import mirror_stereo_depth
+
+            stereo = mirror_stereo_depth(
+                rgb, water, K, normal.astype(np.float64), distance=distance
+            ).depth
+        level = self.level
+        if level in ("photometric", "stereo"):
+            factor = None
+            if level == "stereo" and stereo is not None:
+                from reflectdepth.mirror_stereo import stereo_level_factor
+
+                factor = stereo_level_factor(resize_bilinear(depth_n, w, h), stereo)
+            if factor is None:
+                level = "photometric"
+                factor = self._photometric_factor(x_n, water, K_n, normal, distance, depth_n)
+            depth_n = (depth_n * np.float32(factor)).astype(np.float32)
+        depth = resize_bilinear(depth_n, w, h)
+        fused = 0
+        if self.fuse == "stereo" and stereo is not None and (stereo > 0).any():
+            from reflectdepth.mirror_stereo import stereo_correction
+
+            depth = stereo_correction(depth, stereo)
+            fused = int((stereo > 0).sum())
+        plane = np.minimum(plane_depth(normal, distance, K32, h, w), np.float32(self.max_depth))
+        completed = np.where(water & (plane > 0), plane, depth)
+        scale = 1.0 if camera_height is None else float(camera_height) / distance
+        return Prediction(
+            depth=(completed * scale).astype(np.float32),
+            mask=water.astype(bool),
+            water_prob=prob.astype(np.float32),
+            network_depth=(depth * scale).astype(np.float32),
+            normal=normal.astype(np.float64),
+            distance=distance * scale,
+            K=K.astype(np.float64),
+            scale=scale,
+            unit="relative" if camera_height is None else "m",
+            unit_description=(
+                self.unit_description
+                if camera_height is None
+                else f"metres (scale = camera height {camera_height:g} m / plane distance)"
+            ),
+            camera_height=None if camera_height is None else float(camera_height),
+            mask_source="predicted" if user is None else "user",
+            network_size=(net_w, net_h),
+            plane_source=source,
+            level_source=level,
+            plane_checks=checks,
+            rejected_normal=rejected,
+            fused_pixels=fused,
+        )
+
+    def _photometric_factor(
+        self,
+        x_n: np.ndarray,
+        water: np.ndarray,
+        K_n: np.ndarray,
+        normal: np.ndarray,
+        distance: float,
+        depth_n: np.ndarray,
+    ) -> float:
+        """The photometric level's factor (torch: imported for this step only)."""
+        import torch
+
+        from reflectdepth.predict_steps import photometric_level_factors
+
+        h_n, w_n = depth_n.shape
+        small = cv2.resize(water.astype(np.float32), (w_n, h_n), interpolation=cv2.INTER_AREA)
+        factors = photometric_level_factors(
+            torch.from_numpy(x_n[None]), torch.from_numpy(small[None, None] > 0.5),
+            torch.from_numpy(K_n[None]), torch.from_numpy(normal[None]),
+            torch.tensor([distance], dtype=torch.float32), torch.from_numpy(depth_n[None, None]),
+            self.config,
+        )  # fmt: skip
+        return float(factors.reshape(-1)[0])
+
+
+def _network_checks(normal: np.ndarray, water: np.ndarray, K: np.ndarray) -> list[str]:
+    from reflectdepth.reflection_plane import check_plane_normal
+
+    check = check_plane_normal(normal.astype(np.float64), water, K)
+    return [f"network implausible: {r}" for r in check.reasons]
+
+
+def _reflection_normal(
+    rgb: np.ndarray, water: np.ndarray, K: np.ndarray, network: np.ndarray
+) -> tuple[str, list[str], dict[str, Any] | None, np.ndarray]:
+    """:func:`reflectdepth.predict_steps.reflection_normal` for one image in NumPy: returns
+    the source, the check lines, the rejected estimate and the normal to use."""
+    from reflectdepth.reflection_plane import check_plane_normal, estimate_plane_normal
+
+    estimate = estimate_plane_normal(rgb, water, K)
+    if estimate.normal is None:
+        why = f"{estimate.inliers} of {estimate.matches} reflection matches agree (need 4)"
+        return "network", [f"reflection unavailable: {why}"], None, network
+    check = check_plane_normal(estimate.normal, water, K, network.astype(np.float64))
+    if not check.passed:
+        rejected = {
+            "normal": [float(v) for v in estimate.normal],
+            "reasons": list(check.reasons),
+            "roll_deg": check.roll_deg,
+            "above_horizon": check.above_horizon,
+            "disagreement_deg": check.disagreement_deg,
+        }
+        return "network", [f"reflection rejected: {r}" for r in check.reasons], rejected, network
+    return "reflection", [], None, estimate.normal.astype(np.float32)
