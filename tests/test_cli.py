@@ -312,9 +312,11 @@ def test_predict_precision_bf16_is_close_to_fp32_and_fp16_needs_cuda(weights, tm
 
 
 def test_no_shipped_model_is_a_clear_error(monkeypatch, tmp_path, capsys):
+    import reflectdepth.predict_options as predict_options
     import reflectdepth.predictor as predictor
 
-    monkeypatch.setattr(predictor, "default_weights_path", lambda: tmp_path / "none.safetensors")
+    for module in (predictor, predict_options):  # the torch and the onnx predictor's lookup
+        monkeypatch.setattr(module, "default_weights_path", lambda: tmp_path / "none.safetensors")
     image = photo(tmp_path / "lake.png")
     for argv in (
         ["predict", str(image), "--out", str(tmp_path / "o")],

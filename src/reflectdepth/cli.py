@@ -200,10 +200,12 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
         "json (NAME.json), figure (NAME_figure.png); default: all",
     )  # fmt: skip
     p.add_argument(
-        "--runtime", choices=["torch", "onnx"], default="torch",
-        help="run the networks with PyTorch (default) or onnxruntime: on the CPU without "
-        "--refine the whole pipeline then runs without torch (a 2x faster start; the graphs "
-        "are exported once into ~/.cache/reflectdepth or $REFLECTDEPTH_CACHE)",
+        "--runtime", choices=["auto", "torch", "onnx"], default="auto",
+        help="onnx: the whole pipeline on onnxruntime without torch (start-up ~1.5 s instead "
+        "of ~5 s; the graphs are exported once, with torch, into ~/.cache/reflectdepth or "
+        "$REFLECTDEPTH_CACHE; results equal torch's to ~2e-5); torch: PyTorch (bit-identical "
+        "to the Python API's Predictor); auto (default): onnx on the CPU without --refine "
+        "unless bf16 is asked for or native (--precision auto on a bf16 CPU), else torch",
     )  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_predict)
@@ -211,9 +213,17 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
 
 def _predictor(args: argparse.Namespace) -> Any:
     """``predict``'s predictor: the torch-free :class:`~reflectdepth.lean.LeanPredictor` for
-    ``--runtime onnx`` on the CPU without ``--refine``, else the torch
-    :class:`~reflectdepth.predictor.Predictor`."""
-    if args.runtime == "onnx" and args.refine == 0 and str(args.device) == "cpu":
+    ``--runtime onnx`` on the CPU without ``--refine`` (and for ``auto`` where the precision
+    is fp32 or auto too), else the torch :class:`~reflectdepth.predictor.Predictor`."""
+    plain = args.refine == 0 and str(args.device) == "cpu"
+    if args.runtime == "auto":
+        from reflectdepth.runtime import NATIVE_BF16_FLAGS, cpu_flags
+
+        bf16 = args.precision == "bf16" or (
+            args.precision == "auto" and bool(cpu_flags() & NATIVE_BF16_FLAGS)
+        )  # where bf16 is asked for or native, the torch runtime runs it (2x faster networks)
+        args.runtime = "onnx" if plain and not bf16 and args.precision != "fp16" else "torch"
+    if args.runtime == "onnx" and plain:
         from reflectdepth.lean import LeanPredictor
 
         choices = {key: getattr(args, key, None) for key in ("plane", "level", "fuse")}

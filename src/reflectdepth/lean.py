@@ -44,7 +44,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from reflectdepth import __version__
+from reflectdepth import __version__, predict_options
 from reflectdepth.errors import UserError
 from reflectdepth.intrinsics import default_intrinsics, pixel_rays, scale_K
 from reflectdepth.predict_inputs import check_heights, check_K, check_size, load_image
@@ -55,7 +55,6 @@ from reflectdepth.predict_options import (
     NO_DEFAULT_MODEL,
     PLANE_SOURCES,
     bundle_defaults,
-    default_weights_path,
 )
 from reflectdepth.prediction import Prediction
 
@@ -81,7 +80,7 @@ def cache_root() -> Path:
 def weights_paths(path: PathLike | Sequence[PathLike] | None) -> list[Path]:
     """The weights files ``predict --weights`` names (``None`` = the shipped model)."""
     if path is None:
-        default = default_weights_path()
+        default = predict_options.default_weights_path()
         if not default.is_file():
             raise UserError(NO_DEFAULT_MODEL)
         return [default]
@@ -95,12 +94,12 @@ def cache_key(paths: Sequence[Path]) -> str:
     times (and those of their ``.json``), and the package version."""
     digest = hashlib.sha256(__version__.encode())
     for path in paths:
+        if not path.is_file():
+            raise UserError(f"{path}: file not found")
         for file in (path, path.with_suffix(".json")):
-            try:
+            if file.is_file():  # a missing .json is the export's error, which names the file
                 st = file.resolve().stat()
-            except OSError:
-                raise UserError(f"{file}: file not found") from None
-            digest.update(f"{file.resolve()}|{st.st_size}|{st.st_mtime_ns};".encode())
+                digest.update(f"{file.resolve()}|{st.st_size}|{st.st_mtime_ns};".encode())
     return digest.hexdigest()[:20]
 
 
@@ -111,14 +110,14 @@ def onnx_folder(paths: Sequence[Path], log: Any = None) -> Path:
     folder = cache_root() / "onnx" / cache_key(paths)
     if (folder / "onnx.json").is_file():
         return folder
-    if log is not None:
-        log(f"exporting the networks to ONNX once (cached in {folder})")
     from reflectdepth.export import export_onnx
     from reflectdepth.training.export import load_merged
 
     networks, config = load_merged(list(paths))
     if "depth" not in networks or "pose" not in networks:
         raise UserError(f"{', '.join(map(str, paths))}: no depth or pose network in the weights")
+    if log is not None:
+        log(f"exporting the networks to ONNX once (cached in {folder})")
     tmp = folder.with_name(f".{folder.name}.tmp-{uuid.uuid4().hex[:8]}")
     try:
         export_onnx(tmp, networks, meta={"bundle": config, "weights": [str(p) for p in paths]})
