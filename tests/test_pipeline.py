@@ -2,6 +2,8 @@
 
 import json
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -148,6 +150,40 @@ def test_refinement_changes_the_prediction_and_keeps_the_model(predictor):
         assert torch.equal(v, state[k]), k  # the predictor's own networks are untouched
     again = predictor.predict(image, mask=mask)
     np.testing.assert_array_equal(again.depth, before.depth)
+
+
+REFINE_WITHOUT_LIGHTNING = """
+import sys
+import numpy as np
+import torch
+from reflectdepth.pipeline import Predictor
+
+torch.set_num_threads(1)
+rng = np.random.default_rng(0)
+image = rng.integers(0, 256, (64, 96, 3), dtype=np.uint8)
+image[32:] = (image[:32][::-1] * 0.6).astype(np.uint8)
+mask = np.zeros((64, 96), bool)
+mask[32:] = True
+predictor = Predictor.from_weights(sys.argv[1])
+before = predictor.predict(image, mask=mask)
+refined = predictor.predict(image, mask=mask, refine_steps=2, refine_lr=1e-2)
+loaded = sorted(m for m in sys.modules if m.split(".")[0] in ("lightning", "pytorch_lightning"))
+print(float(np.abs(refined.depth - before.depth).max()), loaded)
+"""
+
+
+def test_photometric_refinement_changes_the_depth_without_importing_lightning(weights):
+    """The refinement loss is the Lightning-free DepthObjective: a fresh process refines a
+    photo (its depth moves) and has imported neither ``lightning`` nor ``pytorch_lightning``."""
+    proc = subprocess.run(
+        [sys.executable, "-c", REFINE_WITHOUT_LIGHTNING, str(weights)],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 0, proc.stderr
+    change, loaded = proc.stdout.split(" ", 1)
+    assert float(change) > 1e-3
+    assert loaded.strip() == "[]"
 
 
 def test_network_size_override_and_too_small_size(weights):

@@ -22,6 +22,7 @@ from reflectdepth.networks import DepthNet, PoseNet
 from reflectdepth.pipeline import Predictor
 from reflectdepth.reflection_level import level_factors, level_grid, photometric_level
 from reflectdepth.training import DepthSystem, load_config
+from reflectdepth.training.objective import image_keys
 
 SMALL = {"width": 8, "batch_size": 2, "progress_bar": False, "num_sanity_val_steps": 0}
 LEVELS = level_grid(0.7, 100.0, 24)
@@ -138,15 +139,15 @@ def test_depth_level_photometric_gives_each_depth_map_its_photos_level(monkeypat
         calls.append(len(args[0]))
         return sweep(*args, **kwargs)
 
-    monkeypatch.setattr("reflectdepth.training.depth.photometric_level", counting)
+    monkeypatch.setattr("reflectdepth.training.objective.photometric_level", counting)
     overrides = {**SMALL, "pose_source": "reflection", "depth_level": "photometric"}
     system = DepthSystem(load_config("depth", overrides=overrides))
     batch = default_collate([wall_scene(6.0, seed=1), wall_scene(30.0, seed=2)])
     out = system.shared_step(batch)
-    assert calls == [2] and len(system._levels) == 2
-    keys = system._image_keys(batch["image"], out["mask"], batch["K"])
+    assert calls == [2] and len(system.objective.levels) == 2
+    keys = image_keys(batch["image"], out["mask"], batch["K"])
     for i, (key, z) in enumerate(zip(keys, (6.0, 30.0), strict=True)):
-        level, support = system._levels[key]
+        level, support = system.objective.levels[key]
         assert abs(math.log(level / z)) <= math.log(STEP) + 1e-6
         up = torch.nn.functional.interpolate(support[None].float(), size=(64, 128))[0]
         w = up * (1.0 - out["mask"][i])
@@ -158,7 +159,7 @@ def test_depth_level_photometric_gives_each_depth_map_its_photos_level(monkeypat
     assert calls == [2]  # cached: one sweep per photo
     # invariance to the network's scale, with and without a support map
     depth = torch.rand(2, 1, 64, 128) + 0.5
-    supports = [system._levels[keys[0]][1], None]
+    supports = [system.objective.levels[keys[0]][1], None]
     level = torch.tensor([6.0, 30.0])
     base = depth * level_factors(depth, batch["mask"], level, supports)[:, None, None, None]
     tripled = (

@@ -9,6 +9,7 @@ constant under the photometric loss; the datasets on disk come from ``render_sce
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 import lightning.pytorch as pl
@@ -22,7 +23,7 @@ from torch.utils.data import DataLoader, Dataset, default_collate
 from reflectdepth import geometry, io
 from reflectdepth.data.synth.generate import render_scene
 from reflectdepth.errors import UserError
-from reflectdepth.losses import masked_mean, photometric_error
+from reflectdepth.losses import masked_mean, photometric_error, photometric_term
 from reflectdepth.metrics import depth_metrics
 from reflectdepth.networks.unet import DepthOutput
 from reflectdepth.training import (
@@ -37,7 +38,7 @@ from reflectdepth.training import (
     train_depth,
     train_segmentation,
 )
-from reflectdepth.training.depth import photometric_term
+from reflectdepth.training.objective import DepthObjective
 from reflectdepth.training.run import build_datamodule
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
@@ -447,16 +448,44 @@ def test_pose_source_reflection_warps_with_the_reflection_plane():
     R, t = geometry.mirror_pose(normal, torch.ones(2))
     torch.testing.assert_close(out["pose"]["R"], R)
     torch.testing.assert_close(out["pose"]["t"], t)
-    assert not out["pose"]["R"].requires_grad and len(system._reflection_normals) == 2
+    assert not out["pose"]["R"].requires_grad and len(system.objective.reflection_normals) == 2
     out["loss"].backward()  # the depth net still learns through the warp
     assert any(p.grad is not None for p in system.depth_net.parameters())
     system.shared_step(batch)
-    assert len(system._reflection_normals) == 2  # cached
+    assert len(system.objective.reflection_normals) == 2  # cached
     with pytest.raises(UserError, match="pose_source=reflection is for supervision=self"):
         load_config("depth", overrides={"pose_source": "reflection", "supervision": "gt"})
 
 
 # ----------------------------------------------------------------------------- depth steps
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {},
+        {"multiscale": True, "pe_cap": "auto", "loss": "ssim+l1"},
+        {"pose_supervision": "gt", "pose_weight": 0.5, "pe_cap": 0.3},
+        {"supervision": "gt"},
+    ],
+)
+def test_the_objective_alone_is_the_systems_shared_step(overrides):
+    """DepthObjective, a fresh one on copies of a DepthSystem's networks (no Lightning
+    module), gives exactly the loss, its terms and their gradients of ``shared_step``."""
+    batch = default_collate([analytic_scene(seed=3), analytic_scene(seed=4)])
+    system = DepthSystem(load_config("depth", overrides={**SMALL, **overrides}))
+    nets = copy.deepcopy(system.depth_net), copy.deepcopy(system.pose_net)
+    expected = system.shared_step(batch)
+    got = DepthObjective(system.cfg)(*nets, batch)
+    assert set(got) == set(expected)
+    terms = ("loss", "depth", "photometric", "smoothness", "valid_frac", "capped_frac", "pe_cap")
+    for key in (*terms, "silog", "pose_loss"):
+        if key in expected:
+            assert torch.equal(got[key], expected[key]), key
+    expected["loss"].backward()
+    got["loss"].backward()
+    for ours, theirs in zip(nets[0].parameters(), system.depth_net.parameters(), strict=True):
+        assert torch.equal(ours.grad, theirs.grad)
 
 
 @pytest.mark.parametrize("pose", ["free", "mirror"])

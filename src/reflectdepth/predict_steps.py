@@ -307,6 +307,7 @@ def _refine_config(predictor: Predictor) -> Any:
         min_depth=depth_cfg.get("min_depth", values.get("min_depth", 0.1)),
         max_depth=depth_cfg.get("max_depth", values.get("max_depth", 100.0)),
         init_depth=None,
+        init_weights=None,  # the networks are the predictor's (a training path may be gone)
         pose=pose_cfg.get("head", values.get("pose", "mirror")),
         pose_distance=pose_cfg.get("distance", values.get("pose_distance", "fixed")),
     )
@@ -363,29 +364,33 @@ def refine_photometric(
 ) -> tuple[torch.nn.Module, torch.nn.Module, dict[str, Any]]:
     """Copies of the depth and pose nets fine-tuned on one image (paper Algorithm 1).
 
-    The loss is the training loss (``DepthSystem.shared_step``). The copies stay in eval
-    mode: BatchNorm keeps its training statistics (one image gives poor batch statistics)
-    and the refined function is exactly the one used for the final prediction.
+    The image ``x_n`` (1, 3, h, w) in [0, 1], its ``K_n`` (1, 3, 3) and water mask ``mask_n``
+    (1, 1, h, w) are at network size. The loss is the training loss
+    (:class:`~reflectdepth.training.objective.DepthObjective`, without Lightning); Adam steps
+    the depth copy at ``lr`` (default :data:`~reflectdepth.predict_options.REFINE_LR`), SGD
+    the pose copy with the model's ``pose_lr`` and ``pose_momentum``. The copies stay in eval
+    mode: BatchNorm keeps its training statistics (one image gives poor batch statistics) and
+    the refined function is exactly the one used for the final prediction. Returns ``(depth
+    net, pose net, {"loss_first", "loss_last", "lr"})``.
     """
     from reflectdepth.training.adapt_objective import step_range
-    from reflectdepth.training.depth import DepthSystem
+    from reflectdepth.training.objective import DepthObjective
 
     cfg = _refine_config(predictor)
-    system = DepthSystem(cfg)
-    system.depth_net = copy.deepcopy(predictor.depth_net)
-    system.pose_net = copy.deepcopy(predictor.pose_net)
-    system.to(predictor.device).eval()
+    objective = DepthObjective(cfg)
+    depth_net = copy.deepcopy(predictor.depth_net).to(predictor.device).eval()
+    pose_net = copy.deepcopy(predictor.pose_net).to(predictor.device).eval()
     lr = lr or REFINE_LR
-    depth_opt = torch.optim.Adam(system.depth_net.parameters(), lr=lr, foreach=True)
+    depth_opt = torch.optim.Adam(depth_net.parameters(), lr=lr, foreach=True)
     pose_opt = torch.optim.SGD(
-        system.pose_net.parameters(), lr=cfg.pose_lr, momentum=cfg.pose_momentum, foreach=True
+        pose_net.parameters(), lr=cfg.pose_lr, momentum=cfg.pose_momentum, foreach=True
     )
     batch = {"image": x_n.clone(), "K": K_n.clone(), "mask": mask_n.clone()}
     losses: list[float] = []
     with torch.inference_mode(False), torch.enable_grad():
         for step in step_range(steps, progress):
             try:
-                loss = system.shared_step(batch)["loss"]
+                loss = objective(depth_net, pose_net, batch, step=step)["loss"]
             except FloatingPointError as exc:
                 raise UserError(f"refinement diverged at step {step}: {exc}") from None
             if not bool(torch.isfinite(loss)):
@@ -400,4 +405,4 @@ def refine_photometric(
             pose_opt.step()
             losses.append(float(loss.detach()))
     info = {"loss_first": losses[0], "loss_last": losses[-1], "lr": lr}
-    return system.depth_net.eval(), system.pose_net.eval(), info
+    return depth_net.eval(), pose_net.eval(), info

@@ -18,8 +18,9 @@ to 1 the model's unit is the camera height; a known camera height ``h`` (metres)
 result into metres with ``scale = h / d``. :class:`Prediction` says which unit it holds.
 
 Optional test-time refinement (``refine_steps``) fine-tunes copies of the depth and pose nets
-on the input image itself with the training loss (:meth:`DepthSystem.shared_step
-<reflectdepth.training.depth.DepthSystem.shared_step>`; Adam for depth, SGD for pose).
+on the input image itself with the training loss (:class:`DepthObjective
+<reflectdepth.training.objective.DepthObjective>`, without Lightning; Adam for depth, SGD for
+pose).
 
 The steps around this core flow (input checks, the reflection's plane, stereo, level, fusion
 and refinement) are in :mod:`reflectdepth.predict_steps`; the options' values and defaults in

@@ -3,9 +3,10 @@
 ``train_segmentation`` / ``train_depth`` (see :mod:`reflectdepth.training.run`) are what the
 CLI calls; :class:`SegmentationSystem` and :class:`DepthSystem` are the LightningModules;
 :func:`load_config` resolves a run's configuration; :func:`load_networks` reads an exported
-``model.safetensors`` without Lightning (:mod:`reflectdepth.training.export`). Attributes
-are imported lazily, so importing ``reflectdepth.training.config`` or ``.export`` does not
-pull in Lightning.
+``model.safetensors`` without Lightning (:mod:`reflectdepth.training.export`);
+:class:`DepthObjective` is DepthSystem's loss without Lightning (test-time refinement calls
+it, :mod:`reflectdepth.training.objective`). Attributes are imported lazily, so importing
+``reflectdepth.training.config``, ``.export`` or ``.objective`` does not pull in Lightning.
 """
 
 from __future__ import annotations
@@ -23,7 +24,8 @@ _EXPORTS = {
     "SegmentationSystem": "segmentation",
     "DepthSystem": "depth",
     "complete_with_plane": "depth",
-    "silog_loss": "depth",
+    "silog_loss": "objective",
+    "DepthObjective": "objective",
     "load_config": "config",
     "config_keys": "config",
     "parse_overrides": "config",

@@ -1,20 +1,24 @@
 """Helpers shared by the training systems: optimisers, guards, DDP metric sync, images.
 
 Kept out of the systems so each LightningModule reads as its method: networks, losses,
-optimisers. Nothing here keeps state.
+optimisers. Nothing here keeps state, and nothing imports Lightning (the modules are only
+annotations): the Lightning-free objective (:mod:`reflectdepth.training.objective`) uses the
+guards too.
 """
 
 from __future__ import annotations
 
 import logging
 from collections.abc import Iterable, Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import lightning.pytorch as pl
 import numpy as np
 import torch
 
 from reflectdepth.metrics import DEPTH_METRIC_KEYS, DepthMetricAccumulator, SegmentationAccumulator
+
+if TYPE_CHECKING:
+    import lightning.pytorch as pl
 
 log = logging.getLogger(__name__)
 
