@@ -69,16 +69,20 @@ def test_resizes_flip_and_plane_depth_equal_torch():
 
 
 @pytest.mark.parametrize(
-    ("options", "user_mask"),
-    [({}, False), ({"plane": "reflection", "level": "stereo", "fuse": "stereo"}, True),
-     ({"plane": "reflection", "level": "photometric"}, True)],
+    ("options", "user_mask", "given"),
+    [({}, False, False),
+     ({"plane": "reflection", "level": "stereo", "fuse": "stereo"}, True, False),
+     ({"plane": "reflection", "level": "photometric"}, True, False),
+     ({"level": "stereo", "fuse": "stereo"}, True, True)],
 )  # fmt: skip
-def test_lean_predictions_equal_the_torch_predictor(tiny_model, cache, scene, options, user_mask):
-    mask = scene.mask if user_mask else None
-    want = Predictor.from_weights(tiny_model, **options).predict(scene.rgb, K=scene.K, mask=mask)
-    got = lean.LeanPredictor.from_weights(tiny_model, **options).predict(
-        scene.rgb, K=scene.K, mask=mask
-    )
+def test_lean_predictions_equal_the_torch_predictor(
+    tiny_model, cache, scene, options, user_mask, given
+):
+    kwargs = {"K": scene.K, "mask": scene.mask if user_mask else None}
+    if given:
+        kwargs["plane_normal"] = scene.plane_normal
+    want = Predictor.from_weights(tiny_model, **options).predict(scene.rgb, **kwargs)
+    got = lean.LeanPredictor.from_weights(tiny_model, **options).predict(scene.rgb, **kwargs)
     for key in ("plane_source", "level_source", "unit", "network_size", "plane_checks"):
         assert getattr(got, key) == getattr(want, key), key
     np.testing.assert_allclose(got.water_prob, want.water_prob, atol=1e-4)

@@ -31,6 +31,7 @@ graphs with no torch at all.
 
 from __future__ import annotations
 
+import concurrent.futures
 import hashlib
 import json
 import math
@@ -238,6 +239,7 @@ class LeanPredictor:
             check_size(*network_size, "network size")
         self.network_size = network_size
         self.source = [str(s) for s in source]
+        self._pool: concurrent.futures.ThreadPoolExecutor | None = None
 
     @classmethod
     def from_weights(
@@ -283,6 +285,12 @@ class LeanPredictor:
         }
 
     # ------------------------------------------------------------------ prediction
+
+    def _worker(self) -> concurrent.futures.ThreadPoolExecutor:
+        """One thread for the reflection's SIFT matching (created on first use)."""
+        if self._pool is None:
+            self._pool = concurrent.futures.ThreadPoolExecutor(1, "reflectdepth-sift")
+        return self._pool
 
     def _run(self, name: str, **inputs: np.ndarray) -> dict[str, np.ndarray]:
         session = self.sessions[name]
@@ -339,6 +347,24 @@ class LeanPredictor:
         else:
             prob_n = self._run("segmentation", image=x_n[None])["prob"][0, 0]
         mask_n = (prob_n >= self.threshold).astype(np.float32)
+        if user is not None:
+            prob, water = user.astype(np.float32), user
+        else:
+            prob = resize_bilinear(prob_n, w, h)
+            water = prob >= self.threshold
+        given = None
+        if plane_normal is not None:
+            given = np.asarray(plane_normal, np.float64).reshape(-1)
+            if given.shape != (3,) or not np.isfinite(given).all() or np.linalg.norm(given) < 1e-9:
+                raise UserError(
+                    f"plane normal must be 3 finite numbers, not all zero, got {plane_normal!r}"
+                )
+        estimate = None
+        if self.plane == "reflection" and given is None:
+            # SIFT is nearly single-threaded: it runs beside the depth and pose networks
+            from reflectdepth.reflection_plane import estimate_plane_normal
+
+            estimate = self._worker().submit(estimate_plane_normal, rgb, water, K)
         depth_n = self._run("depth", image=x_n[None], mask=mask_n[None, None])["depth"][0, 0]
         pose = self._run(
             "pose", real=(x_n * (1.0 - mask_n))[None], virtual=flip_vertical(x_n, K_n)[None]
@@ -346,18 +372,10 @@ class LeanPredictor:
         normal = pose["normal"][0].astype(np.float32)
         distance = float(pose["distance"][0])
         source, checks, rejected = "network", [], None
-        if plane_normal is not None:
-            n = np.asarray(plane_normal, np.float64).reshape(-1)
-            if n.shape != (3,) or not np.isfinite(n).all() or np.linalg.norm(n) == 0:
-                raise UserError(f"plane normal must be 3 finite numbers, got {plane_normal}")
-            normal, source = (n / np.linalg.norm(n)).astype(np.float32), "given"
-        if user is not None:
-            prob, water = user.astype(np.float32), user
-        else:
-            prob = resize_bilinear(prob_n, w, h)
-            water = prob >= self.threshold
-        if self.plane == "reflection" and source == "network":
-            source, checks, rejected, normal = _reflection_normal(rgb, water, K, normal)
+        if given is not None:
+            normal, source = (given / np.linalg.norm(given)).astype(np.float32), "given"
+        if estimate is not None:
+            source, checks, rejected, normal = _checked_normal(estimate.result(), water, K, normal)
         if source == "network":
             checks = checks + _network_checks(normal, water, K)
         stereo = None
@@ -445,14 +463,14 @@ def _network_checks(normal: np.ndarray, water: np.ndarray, K: np.ndarray) -> lis
     return [f"network implausible: {r}" for r in check.reasons]
 
 
-def _reflection_normal(
-    rgb: np.ndarray, water: np.ndarray, K: np.ndarray, network: np.ndarray
+def _checked_normal(
+    estimate: Any, water: np.ndarray, K: np.ndarray, network: np.ndarray
 ) -> tuple[str, list[str], dict[str, Any] | None, np.ndarray]:
-    """:func:`reflectdepth.predict_steps.reflection_normal` for one image in NumPy: returns
-    the source, the check lines, the rejected estimate and the normal to use."""
-    from reflectdepth.reflection_plane import check_plane_normal, estimate_plane_normal
+    """:func:`reflectdepth.predict_steps.reflection_normal` in NumPy, given the reflection's
+    :class:`~reflectdepth.reflection_plane.PlaneEstimate`: the source, the check lines, the
+    rejected estimate and the normal to use (the pose net's ``network`` where it fails)."""
+    from reflectdepth.reflection_plane import check_plane_normal
 
-    estimate = estimate_plane_normal(rgb, water, K)
     if estimate.normal is None:
         why = f"{estimate.inliers} of {estimate.matches} reflection matches agree (need 4)"
         return "network", [f"reflection unavailable: {why}"], None, network
