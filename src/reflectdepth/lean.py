@@ -261,28 +261,11 @@ class LeanPredictor:
     @property
     def unit_description(self) -> str:
         """What a relative depth of this model measures (as the torch predictor says)."""
-        pose = self.networks_config.get("pose", {})
-        if pose.get("head") == "mirror" and pose.get("distance") == "fixed":
-            return "camera heights (mirror pose, plane distance fixed to 1)"
-        return (
-            "model units (depth and plane distance share one scale; depth / distance is "
-            "in camera heights)"
-        )
+        return predict_options.unit_description(self.networks_config.get("pose", {}))
 
     def describe(self) -> dict[str, Any]:
         """JSON-serialisable description of the model (recorded next to outputs)."""
-        return {
-            "weights": self.source,
-            "network_size": list(self.network_size) if self.network_size else None,
-            "threshold": self.threshold,
-            "networks": {k: dict(v) for k, v in self.networks_config.items()},
-            "device": "cpu",
-            "runtime": self.runtime,
-            "precision": self.precision,
-            "plane": self.plane,
-            "level": self.level,
-            "fuse": self.fuse,
-        }
+        return predict_options.model_description(self, self.networks_config, "cpu")
 
     # ------------------------------------------------------------------ prediction
 
@@ -375,7 +358,11 @@ class LeanPredictor:
         if given is not None:
             normal, source = (given / np.linalg.norm(given)).astype(np.float32), "given"
         if estimate is not None:
-            source, checks, rejected, normal = _checked_normal(estimate.result(), water, K, normal)
+            from reflectdepth.reflection_plane import choose_normal
+
+            chosen, checks, rejected = choose_normal(estimate.result(), water, K, normal)
+            if chosen is not None:
+                source, normal = "reflection", chosen.astype(np.float32)
         if source == "network":
             checks = checks + _network_checks(normal, water, K)
         stereo = None
@@ -461,27 +448,3 @@ def _network_checks(normal: np.ndarray, water: np.ndarray, K: np.ndarray) -> lis
 
     check = check_plane_normal(normal.astype(np.float64), water, K)
     return [f"network implausible: {r}" for r in check.reasons]
-
-
-def _checked_normal(
-    estimate: Any, water: np.ndarray, K: np.ndarray, network: np.ndarray
-) -> tuple[str, list[str], dict[str, Any] | None, np.ndarray]:
-    """:func:`reflectdepth.predict_steps.reflection_normal` in NumPy, given the reflection's
-    :class:`~reflectdepth.reflection_plane.PlaneEstimate`: the source, the check lines, the
-    rejected estimate and the normal to use (the pose net's ``network`` where it fails)."""
-    from reflectdepth.reflection_plane import check_plane_normal
-
-    if estimate.normal is None:
-        why = f"{estimate.inliers} of {estimate.matches} reflection matches agree (need 4)"
-        return "network", [f"reflection unavailable: {why}"], None, network
-    check = check_plane_normal(estimate.normal, water, K, network.astype(np.float64))
-    if not check.passed:
-        rejected = {
-            "normal": [float(v) for v in estimate.normal],
-            "reasons": list(check.reasons),
-            "roll_deg": check.roll_deg,
-            "above_horizon": check.above_horizon,
-            "disagreement_deg": check.disagreement_deg,
-        }
-        return "network", [f"reflection rejected: {r}" for r in check.reasons], rejected, network
-    return "reflection", [], None, estimate.normal.astype(np.float32)

@@ -64,6 +64,34 @@ def bundle_defaults(config: Mapping[str, Any], options: MutableMapping[str, Any]
     return None if threshold is None else float(threshold)
 
 
+def unit_description(pose_config: Mapping[str, Any]) -> str:
+    """What a relative depth of a model whose pose net has ``pose_config`` measures."""
+    if pose_config.get("head") == "mirror" and pose_config.get("distance") == "fixed":
+        return "camera heights (mirror pose, plane distance fixed to 1)"
+    return (
+        "model units (depth and plane distance share one scale; depth / distance is "
+        "in camera heights)"
+    )
+
+
+def model_description(
+    predictor: Any, networks: Mapping[str, Mapping[str, Any]], device: str
+) -> dict[str, Any]:
+    """The JSON description of a predictor recorded next to outputs: its ``source``,
+    ``network_size``, ``threshold``, ``runtime``, ``precision``, ``plane``, ``level`` and
+    ``fuse`` attributes, the ``networks``' configs and the ``device``."""
+    size = predictor.network_size
+    return {
+        "weights": predictor.source,
+        "network_size": list(size) if size else None,
+        "threshold": predictor.threshold,
+        "networks": {name: dict(config) for name, config in networks.items()},
+        "device": device,
+        **{key: getattr(predictor, key) for key in ("runtime", "precision", "plane", "level")},
+        "fuse": predictor.fuse,
+    }
+
+
 def resolve_device(device: str | torch.device) -> torch.device:
     """``torch.device`` for ``device``; :class:`UserError` when it is unknown or unavailable."""
     import torch

@@ -118,25 +118,17 @@ def reflection_normal(
     the pose net's ``normal[i]``. Returns which normal image ``i`` got (``"reflection"``
     or ``"network"``), the :attr:`Prediction.plane_checks` lines and the rejected
     estimate (:attr:`Prediction.rejected_normal`)."""
-    from reflectdepth.reflection_plane import check_plane_normal, estimate_plane_normal
+    from reflectdepth.reflection_plane import choose_normal, estimate_plane_normal
 
     rgb = image_to_uint8(x)
     mask_np, K_np = mask.cpu().numpy(), K.double().cpu().numpy()
     estimate = estimate_plane_normal(rgb, mask_np, K_np)
-    if estimate.normal is None:
-        why = f"{estimate.inliers} of {estimate.matches} reflection matches agree (need 4)"
-        return "network", [f"reflection unavailable: {why}"], None
-    check = check_plane_normal(estimate.normal, mask_np, K_np, normal[i].double().cpu().numpy())
-    if not check.passed:
-        rejected = {
-            "normal": [float(v) for v in estimate.normal],
-            "reasons": list(check.reasons),
-            "roll_deg": check.roll_deg,
-            "above_horizon": check.above_horizon,
-            "disagreement_deg": check.disagreement_deg,
-        }
-        return "network", [f"reflection rejected: {r}" for r in check.reasons], rejected
-    normal[i] = torch.from_numpy(estimate.normal).to(normal)
+    chosen, checks, rejected = choose_normal(
+        estimate, mask_np, K_np, normal[i].double().cpu().numpy()
+    )
+    if chosen is None:
+        return "network", checks, rejected
+    normal[i] = torch.from_numpy(chosen).to(normal)
     return "reflection", [], None
 
 

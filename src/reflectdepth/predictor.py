@@ -222,36 +222,13 @@ class Predictor:
     @property
     def unit_description(self) -> str:
         """What a relative depth of this model measures."""
-        pose = getattr(self.pose_net, "config", {})
-        if pose.get("head") == "mirror" and pose.get("distance") == "fixed":
-            return "camera heights (mirror pose, plane distance fixed to 1)"
-        return (
-            "model units (depth and plane distance share one scale; depth / distance is "
-            "in camera heights)"
-        )
+        return predict_options.unit_description(getattr(self.pose_net, "config", {}))
 
     def describe(self) -> dict[str, Any]:
         """JSON-serialisable description of the model (recorded next to outputs)."""
-        return {
-            "weights": self.source,
-            "network_size": list(self.network_size) if self.network_size else None,
-            "threshold": self.threshold,
-            "networks": {
-                name: dict(getattr(net, "config", {}))
-                for name, net in (
-                    ("segmentation", self.seg_net),
-                    ("depth", self.depth_net),
-                    ("pose", self.pose_net),
-                )
-                if net is not None
-            },
-            "device": str(self.device),
-            "runtime": self.runtime,
-            "precision": self.precision,
-            "plane": self.plane,
-            "level": self.level,
-            "fuse": self.fuse,
-        }
+        nets = (("segmentation", self.seg_net), ("depth", self.depth_net), ("pose", self.pose_net))
+        configs = {name: getattr(net, "config", {}) for name, net in nets if net is not None}
+        return predict_options.model_description(self, configs, str(self.device))
 
     # ------------------------------------------------------------------ prediction
 

@@ -29,6 +29,7 @@ water mask lies on, and its angle to a reference normal (the pose network's); th
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import cv2
 import numpy as np
@@ -357,3 +358,32 @@ def check_plane_normal(
                 f"(limit {max_disagreement_deg:g})"
             )
     return PlaneCheck(roll, above, angle, tuple(reasons))
+
+
+def choose_normal(
+    estimate: PlaneEstimate, mask: np.ndarray, K: np.ndarray, network: np.ndarray
+) -> tuple[np.ndarray | None, list[str], dict[str, Any] | None]:
+    """Whether a photo takes the reflection's normal: ``(normal or None, check lines,
+    rejected estimate or None)``.
+
+    ``estimate`` from :func:`estimate_plane_normal`; ``mask`` ``bool (H, W)``, ``K`` (3, 3)
+    and the pose net's ``network`` normal (3,) for :func:`check_plane_normal`. ``None``
+    means the pose net's normal is used: the lines say why (``"reflection unavailable:
+    ..."`` or ``"reflection rejected: ..."``, :attr:`Prediction.plane_checks
+    <reflectdepth.prediction.Prediction.plane_checks>`) and the rejected estimate is the
+    record of :attr:`Prediction.rejected_normal <reflectdepth.prediction.Prediction>`.
+    """
+    if estimate.normal is None:
+        why = f"{estimate.inliers} of {estimate.matches} reflection matches agree (need 4)"
+        return None, [f"reflection unavailable: {why}"], None
+    check = check_plane_normal(estimate.normal, mask, K, np.asarray(network, np.float64))
+    if not check.passed:
+        rejected = {
+            "normal": [float(v) for v in estimate.normal],
+            "reasons": list(check.reasons),
+            "roll_deg": check.roll_deg,
+            "above_horizon": check.above_horizon,
+            "disagreement_deg": check.disagreement_deg,
+        }
+        return None, [f"reflection rejected: {r}" for r in check.reasons], rejected
+    return estimate.normal, [], None
