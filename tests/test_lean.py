@@ -110,8 +110,13 @@ def test_cache_exports_once_per_weights_version(tiny_model, cache, monkeypatch):
     with pytest.raises(AssertionError, match="exported again"):
         lean.onnx_folder(lean.weights_paths(tiny_model))
     assert [p.name for p in cache.joinpath("onnx").iterdir()] == [first.name]  # no debris
+    image = np.random.default_rng(3).integers(0, 256, (64, 128, 3), dtype=np.uint8)
+    cold = lean.LeanPredictor(first).predict(image)  # writes the optimised graphs
+    assert len(list(first.glob("*.optimized.onnx"))) == 3
+    warm = lean.LeanPredictor(first).predict(image)  # loads them
+    assert np.array_equal(cold.depth, warm.depth) and np.array_equal(cold.normal, warm.normal)
     with pytest.raises(UserError, match="refine"):
-        lean.LeanPredictor(first).predict(np.zeros((64, 128, 3), np.uint8), refine_steps=2)
+        lean.LeanPredictor(first).predict(image, refine_steps=2)
 
 
 def test_predict_runtime_onnx_runs_without_torch(tiny_model, cache, scene, tmp_path):

@@ -132,6 +132,16 @@ def onnx_folder(paths: Sequence[Path], log: Any = None) -> Path:
     return folder
 
 
+def _machine_tag() -> str:
+    """onnxruntime's version and this CPU's flags, hashed: what an optimised graph is for."""
+    import onnxruntime
+
+    from reflectdepth.runtime import cpu_flags
+
+    text = onnxruntime.__version__ + " " + " ".join(sorted(cpu_flags()))
+    return f"ort{onnxruntime.__version__}-{hashlib.sha256(text.encode()).hexdigest()[:8]}"
+
+
 # --------------------------------------------------------------------------------------------
 # NumPy counterparts of the torch steps
 
@@ -214,8 +224,11 @@ class LeanPredictor:
         self.config: dict[str, Any] = dict(manifest.get("bundle") or {})
         self.networks_config = {k: v["config"] for k, v in manifest["networks"].items()}
         self.max_depth = float(manifest["networks"]["depth"].get("max_depth", math.inf))
+        tag = _machine_tag()
         self.sessions = {
-            name: onnx_session(folder / entry["file"], "cpu", threads)
+            name: onnx_session(
+                folder / entry["file"], "cpu", threads, folder / f"{name}.{tag}.optimized.onnx"
+            )
             for name, entry in manifest["networks"].items()
         }
         options: dict[str, Any] = {"plane": plane, "level": level, "fuse": fuse}

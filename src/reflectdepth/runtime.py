@@ -224,11 +224,21 @@ def ort_providers(device: torch.device | str = "cpu") -> list[str]:
     return ["CPUExecutionProvider"]
 
 
-def onnx_session(model: str | os.PathLike | bytes, device: str = "cpu", threads: int = 0) -> Any:
+def onnx_session(
+    model: str | os.PathLike | bytes,
+    device: str = "cpu",
+    threads: int = 0,
+    optimized: str | os.PathLike | None = None,
+) -> Any:
     """An onnxruntime ``InferenceSession`` of ``model`` (a ``.onnx`` file or its bytes) set up
     as the predictor runs it: ``threads`` intra-op threads (0 = onnxruntime's choice), one
     inter-op thread, no spinning, all graph optimisations. Needs no torch. Raises
-    :class:`UserError` when onnxruntime is missing or cannot load the model."""
+    :class:`UserError` when onnxruntime is missing or cannot load the model.
+
+    ``optimized``: a file for the optimised graph. When it exists it is loaded instead (the
+    optimisations are already in it: 0.55 → 0.2 s for the three networks here); else it is
+    written for the next time (specific to this machine and onnxruntime version: name it
+    so; a failure to write it is ignored)."""
     ort = _import_ort()
     options = ort.SessionOptions()
     options.intra_op_num_threads = int(threads)
@@ -238,11 +248,27 @@ def onnx_session(model: str | os.PathLike | bytes, device: str = "cpu", threads:
     options.add_session_config_entry("session.intra_op.allow_spinning", "0")
     options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     source = model if isinstance(model, bytes) else str(Path(model))
+    tmp = None
+    if optimized is not None and Path(optimized).is_file():
+        source = str(optimized)
+        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_BASIC
+    elif optimized is not None:
+        tmp = Path(optimized).with_name(f".{Path(optimized).name}.{os.getpid()}.tmp")
+        options.optimized_model_filepath = str(tmp)
+        options.log_severity_level = 3  # not the "hardware specific" warning: we know
     try:
-        return ort.InferenceSession(source, sess_options=options, providers=ort_providers(device))
+        session = ort.InferenceSession(
+            source, sess_options=options, providers=ort_providers(device)
+        )
     except Exception as exc:  # noqa: BLE001 - onnxruntime raises its own exception types
-        where = "ONNX model" if isinstance(model, bytes) else str(model)
+        where = "ONNX model" if isinstance(model, bytes) else str(source)
         raise UserError(f"{where}: onnxruntime cannot load it: {exc}") from None
+    if tmp is not None:
+        try:
+            os.replace(tmp, optimized)
+        except OSError:
+            tmp.unlink(missing_ok=True)
+    return session
 
 
 class OnnxNetwork:
