@@ -282,6 +282,52 @@ def _run_predict(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_serve(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "serve",
+        help="a local web page: a photo in, its depth, water, plane and point cloud out",
+        description="Serve a web page (Gradio; pip install 'reflectdepth[web]') that predicts "
+        "an uploaded photo: the water mask over it, the colour depth, the water plane, a 3D "
+        "view of the point cloud, the depth .npy, PLY and JSON to download, and the time of "
+        "each stage. One model is loaded per server (the one predict builds for the same "
+        "flags); requests run one at a time. Ctrl-C or SIGTERM stops it.",
+    )
+    p.add_argument(
+        "--host", default="127.0.0.1",
+        help="address to listen on (default 127.0.0.1: this machine only; 0.0.0.0 opens it "
+        "to the network)",
+    )  # fmt: skip
+    p.add_argument("--port", type=int, default=7860, help="port (default 7860)")
+    _add_model_args(p, precision="auto")
+    p.add_argument(
+        "--runtime", choices=["auto", "torch", "onnx"], default="auto",
+        help="as predict's: auto (default) runs onnxruntime on the CPU, torch elsewhere; "
+        "refinement steps on the page always run torch (loaded on first use)",
+    )  # fmt: skip
+    p.set_defaults(func=_run_serve)
+
+
+def _run_serve(args: argparse.Namespace) -> int:
+    from reflectdepth import serve
+
+    if not 0 < args.port < 65536:
+        raise UserError(f"--port must be in 1..65535, got {args.port}")
+    if not serve.gradio_available():
+        raise UserError(serve.INSTALL_HINT)
+    for path in args.weights or ():
+        if not Path(path).is_file():
+            raise UserError(f"--weights {path}: file not found")
+    args.refine = 0
+    refine_args = argparse.Namespace(**{**vars(args), "runtime": "torch", "refine": 1})
+
+    def log(line: str) -> None:
+        print(line, file=sys.stderr, flush=True)
+
+    return serve.serve(
+        lambda: _predictor(args), lambda: _predictor(refine_args), args.host, args.port, log
+    )
+
+
 def _add_adapt(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "adapt",
@@ -678,6 +724,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_evaluate(sub)
     _add_adapt(sub)
     _add_demo(sub)
+    _add_serve(sub)
     _add_bench(sub)
     _add_export(sub)
     return parser
