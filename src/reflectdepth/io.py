@@ -499,12 +499,22 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
 
 
+def json_text(obj: Any, indent: int | None = None) -> str:
+    """``obj`` as strict JSON text (:func:`write_json`'s conversions; ``indent=None``: one
+    compact line, as in a JSON Lines file)."""
+    separators = (",", ":") if indent is None else None
+    return json.dumps(
+        _nan_to_none(obj), indent=indent, default=_json_default, allow_nan=False,
+        separators=separators,
+    )  # fmt: skip
+
+
 def write_json(path: PathLike, obj: Any, indent: int = 2) -> Path:
     """Write ``obj`` as JSON atomically; NumPy arrays/scalars, tensors and paths are converted.
 
     NaN/inf are written as ``null`` (strict JSON).
     """
-    text = json.dumps(_nan_to_none(obj), indent=indent, default=_json_default, allow_nan=False)
+    text = json_text(obj, indent)
     with atomic_path(path) as tmp:
         tmp.write_text(text + "\n", encoding="utf-8")
     return Path(path)

@@ -154,7 +154,7 @@ def save_prediction(
         if "depth_npy" in staged:
             io.write_npy(staged["depth_npy"], pred.depth.astype(np.float32))
         if "depth_png" in staged:
-            viz.save_depth_colorbar_png(staged["depth_png"], pred.depth, unit=_unit_label(pred))
+            viz.save_depth_colorbar_png(staged["depth_png"], pred.depth, unit=unit_label(pred))
         if "mask_png" in staged:
             io.write_mask_png(staged["mask_png"], pred.mask)
         if "ply" in staged:
@@ -167,7 +167,7 @@ def save_prediction(
             io.write_json(staged["json"], record)
         if "figure" in staged:
             viz.save_side_by_side(
-                staged["figure"], image, pred.mask, pred.depth, unit=_unit_label(pred),
+                staged["figure"], image, pred.mask, pred.depth, unit=unit_label(pred),
                 gt_depth=gt_depth,
             )  # fmt: skip
         for key, path in staged.items():
@@ -183,7 +183,9 @@ def save_prediction(
     return final
 
 
-def _unit_label(pred: Prediction) -> str:
+def unit_label(pred: Prediction) -> str:
+    """The colour bar's label for ``pred``'s unit: ``"m"``, ``"camera heights"`` or
+    ``"relative"``."""
     if pred.unit == "m":
         return "m"
     return "camera heights" if pred.unit_description.startswith("camera heights") else "relative"

@@ -46,6 +46,8 @@ class Prediction:
             ``"photometric"`` (rescaled to the photo's level,
             :mod:`reflectdepth.reflection_level`) or ``"stereo"`` (rescaled to the median
             of the reflection's stereo depth, :mod:`reflectdepth.mirror_stereo`).
+        level_factor: the factor that step applied to the depth net's output (1 for
+            ``"network"``; ``network_depth`` includes it).
         fused_pixels: dry pixels whose stereo depth corrected the network depth
             (``fuse="stereo"``, :func:`~reflectdepth.mirror_stereo.stereo_correction`);
             0 = no fusion.
@@ -71,6 +73,7 @@ class Prediction:
     plane_checks: list[str] = dataclasses.field(default_factory=list)
     rejected_normal: dict[str, Any] | None = None
     fused_pixels: int = 0
+    level_factor: float = 1.0
 
     @property
     def size(self) -> tuple[int, int]:
@@ -101,6 +104,7 @@ class Prediction:
             "water_fraction": float(self.mask.mean()),
             "depth_range": [float(valid.min()), float(valid.max())] if valid.size else None,
             "depth_level": self.level_source,
+            "depth_level_factor": float(self.level_factor),
             "stereo_fusion_pixels": int(self.fused_pixels),
             "refine_steps": self.refine_steps,
             **({"refine": self.info} if self.info else {}),

@@ -466,6 +466,7 @@ class Predictor:
                 if source == "network":
                     checks[i] += predict_steps.network_checks(normal[i], mask[i, 0], K[i])
             levels = [self.level] * b
+            level_factors = [1.0] * b
             stereo: list[np.ndarray | None] = [None] * b
             if self.level == "stereo" or self.fuse == "stereo":
                 stereo = predict_steps.stereo_maps(x, mask, K, normal, distance, sources)
@@ -483,6 +484,7 @@ class Predictor:
                         distance[sweep], depth_n[sweep], self.config,
                     )  # fmt: skip
                 depth_n = depth_n * factors
+                level_factors = [float(f) for f in factors.flatten()]
             depth = F.interpolate(depth_n, size=(h, w), mode="bilinear", align_corners=False)
             fused = [0] * b
             if self.fuse == "stereo":
@@ -518,6 +520,7 @@ class Predictor:
                     network_size=(int(x_n.shape[-1]), int(x_n.shape[-2])),
                     plane_source=sources[i],
                     level_source=levels[i],
+                    level_factor=level_factors[i],
                     plane_checks=checks[i],
                     rejected_normal=rejected[i],
                     fused_pixels=fused[i],

@@ -109,18 +109,24 @@ def side_by_side(
     unit: str = "m",
     titles: Sequence[str] = ("image", "water mask", "depth"),
     gt_depth: np.ndarray | None = None,
+    value_range: tuple[float, float] | None = None,
 ) -> np.ndarray:
     """``image | mask | depth`` (and ``| GT depth`` when given) with titles and a colour bar,
     ``uint8 (H', W', 3)`` on white.
 
     ``image`` is ``H×W×3`` uint8, ``mask`` ``H×W`` bool, depths ``H×W``; prediction and GT
-    share one colour scale (the GT's range when given) so they can be compared by eye. Each
-    panel is the photo's size, shrunk to at most :data:`PANEL_WIDTH` pixels wide.
+    share one colour scale (``value_range`` = ``(vmin, vmax)`` when given, e.g. a video's
+    steady range; else the GT's range when given, else the prediction's) so they can be
+    compared by eye. Each panel is the photo's size, shrunk to at most :data:`PANEL_WIDTH`
+    pixels wide.
     """
     import cv2
 
     h, w = depth.shape
-    vmin, vmax = depth_range(gt_depth if gt_depth is not None else depth)
+    if value_range is not None:
+        vmin, vmax = (float(v) for v in value_range)
+    else:
+        vmin, vmax = depth_range(gt_depth if gt_depth is not None else depth)
     water = np.where(np.asarray(mask, bool), np.uint8(255), np.uint8(0))
     panels = [np.asarray(image, np.uint8), np.repeat(water[..., None], 3, axis=2)]
     panels.append(colorize_depth(depth, vmin, vmax))
