@@ -183,6 +183,10 @@ def test_predictor_with_the_photometric_level_rescales_the_network_depth():
     dry_level, dry_own = np.median(pred.depth[~water]), np.median(pred_own.depth[~water])
     assert abs(math.log(dry_level / 30.0)) < math.log(STEP) + 0.1, dry_level
     assert abs(math.log(dry_own / 10.0)) < 0.2, dry_own
+    assert pred_own.level_factor == 1.0  # the factor is recorded and explains the dry depth
+    np.testing.assert_allclose(
+        pred.network_depth, pred_own.network_depth * pred.level_factor, rtol=1e-4
+    )
     with pytest.raises(UserError, match="level must be one of"):
         Predictor(nets, (128, 64), level="sweep")
 
