@@ -159,19 +159,28 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "predict",
         help="depth, water mask, plane and point cloud for images",
-        description="Predict depth for an image, the images of a folder, or a list of files. "
-        "Writes NAME_depth.npy (float32, input HxW; metres with --camera-height, else relative "
-        "units), NAME_depth.png (colour, with colour bar), NAME_mask.png, NAME.ply (coloured "
-        "point cloud), NAME.json (plane, K, scale, unit) and NAME_figure.png "
-        "(image | mask | depth) per image. A single bad input is an error and writes nothing; "
-        "with several inputs a bad image is skipped with a warning and the exit status is 1.",
+        description="Predict depth for an image, the images of a folder, a list of files, or "
+        "videos. Writes NAME_depth.npy (float32, input HxW; metres with --camera-height, else "
+        "relative units), NAME_depth.png (colour, with colour bar), NAME_mask.png, NAME.ply "
+        "(coloured point cloud), NAME.json (plane, K, scale, unit) and NAME_figure.png "
+        "(image | mask | depth) per image. A video (.mp4, .mov, .avi, .mkv, .m4v; given as a "
+        "file, not in a folder) writes NAME_depth.mp4 (colour depth at the input's size, its "
+        "fps / --every, one frame per processed frame, a steady colour range) and NAME.jsonl "
+        "(one line per frame: frame, time, plane, K, scale, unit, sources, checks, colour "
+        "range, filter state); with --outputs also NAME_mask.mp4 (mask), NAME_figure.mp4 "
+        "(figure), NAME_frames/FFFFFF_depth.npy (depth) and NAME_frames/FFFFFF.ply (ply). "
+        "A single bad input is an error and writes nothing; with several inputs a bad one is "
+        "skipped with a warning and the exit status is 1.",
     )
-    p.add_argument("inputs", nargs="+", metavar="IMAGE|DIR", help="image files and/or folders")
+    p.add_argument(
+        "inputs", nargs="+", metavar="IMAGE|DIR|VIDEO",
+        help="image files and/or folders of images, or video files",
+    )  # fmt: skip
     p.add_argument("--out", required=True, help="output folder (created if missing)")
     _add_model_args(p, precision="auto")
     p.add_argument(
-        "--mask", help="water mask overriding the segmentation (a file used for every image, "
-        "or a folder holding NAME.png per image); water = nonzero",
+        "--mask", help="water mask overriding the segmentation (a file used for every image "
+        "and every frame of a video, or a folder holding NAME.png per image); water = nonzero",
     )  # fmt: skip
     p.add_argument(
         "--camera-height", type=float, metavar="M",
@@ -194,10 +203,32 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--ply-stride", type=int, default=1, help="keep every N-th row/column in PLY")
     p.add_argument(
-        "--outputs", default="all", metavar="LIST",
+        "--outputs", default=None, metavar="LIST",
         help="comma-separated outputs to write per photo: depth (NAME_depth.npy), png "
         "(NAME_depth.png, colour with a colour bar), mask (NAME_mask.png), ply (NAME.ply), "
-        "json (NAME.json), figure (NAME_figure.png); default: all",
+        "json (NAME.json), figure (NAME_figure.png), or all; default: all. Per video: png = "
+        "NAME_depth.mp4, json = NAME.jsonl, mask = NAME_mask.mp4, figure = NAME_figure.mp4, "
+        "depth and ply = one file per frame in NAME_frames/; default: png,json",
+    )  # fmt: skip
+    video = p.add_argument_group("videos")
+    video.add_argument(
+        "--every", type=int, default=None, metavar="N",
+        help="process every N-th frame of a video (default 1; the output fps is the input's / N)",
+    )  # fmt: skip
+    video.add_argument(
+        "--max-frames", type=int, default=None, metavar="M",
+        help="process at most M frames of a video",
+    )  # fmt: skip
+    video.add_argument(
+        "--temporal-filter", choices=TEMPORAL_FILTERS, default=None,
+        help="smooth the water plane across a video's frames (an alpha-beta filter of the "
+        "normal on the sphere with outlier rejection, and of log distance; the water re-"
+        "completed with the filtered plane), plane+level also the dry depth's level; "
+        f"default: {DEFAULT_TEMPORAL_FILTER} (BENCHMARKS.md, 'Video')",
+    )  # fmt: skip
+    video.add_argument(
+        "--filter-time", type=float, default=None, metavar="S",
+        help=f"the filter's time constant in seconds (default {DEFAULT_FILTER_TIME:g})",
     )  # fmt: skip
     p.add_argument(
         "--runtime", choices=["torch", "onnx"], default="torch",
@@ -210,7 +241,14 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
 def _run_predict(args: argparse.Namespace) -> int:
     from reflectdepth.outputs import find_images, parse_outputs, predict_files
     from reflectdepth.predictor import Predictor
+    from reflectdepth.video_io import is_video
 
+    videos = [Path(p) for p in args.inputs if is_video(p) and not Path(p).is_dir()]
+    if videos and len(videos) != len(args.inputs):
+        raise UserError("give videos and photos (or folders) to separate predict commands")
+    for flag in ("every", "max_frames", "temporal_filter", "filter_time"):
+        if getattr(args, flag) is not None and not videos:
+            raise UserError(f"--{flag.replace('_', '-')} is for videos")
     _positive_float("--camera-height", args.camera_height)
     if args.refine < 0:
         raise UserError(f"--refine must be >= 0, got {args.refine}")
@@ -218,6 +256,8 @@ def _run_predict(args: argparse.Namespace) -> int:
     if args.ply_stride < 1:
         raise UserError(f"--ply-stride must be >= 1, got {args.ply_stride}")
     spec = _intrinsics_spec(args)
+    if videos:
+        return _run_predict_videos(args, videos, spec)
     outputs = parse_outputs(args.outputs)
     if args.mask is not None and not Path(args.mask).exists():
         raise UserError(f"--mask {args.mask}: file not found")
@@ -246,6 +286,63 @@ def _run_predict(args: argparse.Namespace) -> int:
     if failures:
         print(
             f"reflectdepth predict: error: {len(failures)} of {len(files)} images failed "
+            "(see the warnings above)",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
+
+
+def _run_predict_videos(
+    args: argparse.Namespace, videos: list[Path], spec: IntrinsicsSpec | None
+) -> int:
+    """``predict`` on video files, one after the other with one predictor."""
+    from reflectdepth.outputs import parse_outputs
+    from reflectdepth.predictor import Predictor
+    from reflectdepth.video import DEFAULT_VIDEO_OUTPUTS, predict_video
+
+    every = 1 if args.every is None else args.every
+    if every < 1:
+        raise UserError(f"--every must be >= 1, got {every}")
+    if args.max_frames is not None and args.max_frames < 1:
+        raise UserError(f"--max-frames must be >= 1, got {args.max_frames}")
+    filter_time = DEFAULT_FILTER_TIME if args.filter_time is None else args.filter_time
+    _positive_float("--filter-time", filter_time)
+    outputs = parse_outputs(DEFAULT_VIDEO_OUTPUTS if args.outputs is None else args.outputs)
+    if args.mask is not None and not Path(args.mask).is_file():
+        what = "is a folder; for a video give one mask file" if Path(args.mask).is_dir() else (
+            "file not found")  # fmt: skip
+        raise UserError(f"--mask {args.mask}: {what}")
+    stems = [v.stem for v in videos]
+    if len(set(stems)) != len(stems):
+        raise UserError("two videos of the same name would write the same outputs")
+    predictor = Predictor.from_weights(
+        args.weights, args.device, args.size, runtime=args.runtime, **_model_kwargs(args)
+    )
+    failures = 0
+    for path in videos:
+        try:
+            result = predict_video(
+                predictor, path, args.out, outputs=outputs, every=every,
+                max_frames=args.max_frames, fov=args.fov, intrinsics=spec, mask=args.mask,
+                camera_height=args.camera_height, refine_steps=args.refine,
+                refine_lr=args.refine_lr,
+                temporal_filter=args.temporal_filter or DEFAULT_TEMPORAL_FILTER,
+                filter_time=filter_time, ply_stride=args.ply_stride,
+                progress=not args.no_progress, meta={"weights": predictor.source or None},
+            )  # fmt: skip
+        except UserError as exc:
+            if len(videos) == 1:
+                raise
+            failures += 1
+            print(f"reflectdepth predict: warning: skipped {path}: {exc}", file=sys.stderr)
+            continue
+        resized = f", {result.resized} resized to the first frame's size" if result.resized else ""
+        print(f"wrote {result.frames} frames of {path.name} ({result.fps:g} fps{resized}) to "
+              f"{args.out}")  # fmt: skip
+    if failures:
+        print(
+            f"reflectdepth predict: error: {failures} of {len(videos)} videos failed "
             "(see the warnings above)",
             file=sys.stderr,
         )
@@ -512,6 +609,11 @@ def _run_train(args: argparse.Namespace) -> int:
     print(f"checkpoint: {best}\nmodel for predict: {Path(args.out) / 'model.safetensors'}")
     return 0
 
+
+# Mirror reflectdepth.temporal (not imported: it imports torch); a test checks they agree.
+TEMPORAL_FILTERS = ("none", "plane", "plane+level")
+DEFAULT_TEMPORAL_FILTER = "plane+level"
+DEFAULT_FILTER_TIME = 0.25
 
 # Mirrors reflectdepth.bench.STAGES / DEFAULT_LEVERS / LEVERS (not imported: it imports torch).
 BENCH_STAGES = ("segmentation", "depth", "pose", "plane", "predict", "warp_loss", "train_step")
