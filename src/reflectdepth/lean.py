@@ -385,7 +385,7 @@ class LeanPredictor:
             stereo = mirror_stereo_depth(
                 rgb, water, K, normal.astype(np.float64), distance=distance
             ).depth
-        level = self.level
+        level, level_factor = self.level, 1.0
         if level in ("photometric", "stereo"):
             factor = None
             if level == "stereo" and stereo is not None:
@@ -396,6 +396,7 @@ class LeanPredictor:
                 level = "photometric"
                 factor = self._photometric_factor(x_n, water, K_n, normal, distance, depth_n)
             depth_n = (depth_n * np.float32(factor)).astype(np.float32)
+            level_factor = float(np.float32(factor))
         depth = resize_bilinear(depth_n, w, h)
         fused = 0
         if self.fuse == "stereo" and stereo is not None and (stereo > 0).any():
@@ -429,6 +430,7 @@ class LeanPredictor:
             plane_checks=checks,
             rejected_normal=rejected,
             fused_pixels=fused,
+            level_factor=level_factor,
         )
 
     def _photometric_factor(

@@ -33,8 +33,7 @@ import numpy as np
 from reflectdepth import io, pointcloud
 from reflectdepth.errors import UserError
 from reflectdepth.intrinsics import parse_intrinsics, resolve_intrinsics
-from reflectdepth.outputs import PNG_LEVEL, save_prediction
-from reflectdepth.outputs import _unit_label as unit_label
+from reflectdepth.outputs import PNG_LEVEL, save_prediction, unit_label
 from reflectdepth.predict_inputs import check_size
 from reflectdepth.reflection_plane import plane_roll_deg
 
