@@ -12,8 +12,10 @@ runs, so the ratios hold on a drifting machine.
     .venv/bin/python benchmarks/predict_cli.py [--num 9] [--repeats 3] [--weights PATH]
         [--no-record] [--force-record]
 
-Cases: ``--runtime torch`` (the default) and ``--runtime onnx`` (torch-free), each with the
-default outputs and with ``--outputs depth``.
+Cases: ``--runtime onnx`` (torch-free; what the default ``auto`` runs on a CPU without
+native bf16) and ``--runtime torch``, each with the default outputs and with ``--outputs
+depth``, and the onnx runtime with the paper's inference (``--plane network --level network
+--fuse none``).
 """
 
 from __future__ import annotations
@@ -32,10 +34,20 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _report  # noqa: E402
 
 CASES = {
-    "torch, default outputs": ["--runtime", "torch"],
-    "torch, --outputs depth": ["--runtime", "torch", "--outputs", "depth"],
-    "onnx, default outputs": ["--runtime", "onnx"],
-    "onnx, --outputs depth": ["--runtime", "onnx", "--outputs", "depth"],
+    "onnx (default): default outputs": ["--runtime", "onnx"],
+    "onnx (default): --outputs depth": ["--runtime", "onnx", "--outputs", "depth"],
+    "onnx, paper inference: default outputs": [
+        "--runtime",
+        "onnx",
+        "--plane",
+        "network",
+        "--level",
+        "network",
+        "--fuse",
+        "none",
+    ],
+    "torch: default outputs": ["--runtime", "torch"],
+    "torch: --outputs depth": ["--runtime", "torch", "--outputs", "depth"],
 }
 
 
@@ -67,14 +79,14 @@ def main() -> int:
     p.add_argument("--num", type=int, default=9, help="photos in the large folder")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--weights", help="model (default: the shipped one)")
-    p.add_argument("--cases", default=",".join(CASES), help="comma-separated case names")
+    p.add_argument("--cases", default=";".join(CASES), help="semicolon-separated case names")
     p.add_argument("--no-record", action="store_true")
     p.add_argument("--force-record", action="store_true")
     args = p.parse_args()
     from reflectdepth import io
     from reflectdepth.data.synth import render_scene
 
-    cases = {name: CASES[name] for name in args.cases.split(",")}
+    cases = {name: CASES[name] for name in args.cases.split(";")}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         one, many = tmp / "one", tmp / "many"
