@@ -51,20 +51,6 @@ CASES = {
 }
 
 
-def matmul_seconds(repeats: int = 5) -> float:
-    """Median seconds of one 2048³ fp32 matmul in this process."""
-    import torch
-
-    a, b = torch.randn(2048, 2048), torch.randn(2048, 2048)
-    a @ b
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        a @ b
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
-
-
 def run(folder: Path, out: Path, extra: list[str], weights: str | None, env: dict) -> float:
     """Wall seconds of one ``reflectdepth predict`` process."""
     cmd = [sys.executable, "-m", "reflectdepth", "predict", str(folder), "--out", str(out),
@@ -104,13 +90,13 @@ def main() -> int:
         for i, extra in enumerate(cases.values()):  # warm-up: disk, ONNX cache
             run(one, tmp / f"warm{i}", extra, args.weights, env)
         walls: dict[str, dict[str, list[float]]] = {n: {"one": [], "many": []} for n in cases}
-        matmuls = [matmul_seconds()]
+        matmuls = [_report.matmul_seconds()]
         for rep in range(args.repeats):
             for name, extra in cases.items():
                 for key, folder in (("one", one), ("many", many)):
                     out = tmp / f"out-{rep}-{len(walls[name][key])}-{key}-{abs(hash(name))}"
                     walls[name][key].append(run(folder, out, extra, args.weights, env))
-                matmuls.append(matmul_seconds())
+                matmuls.append(_report.matmul_seconds())
                 print(name, walls[name], f"matmul {matmuls[-1] * 1e3:.0f} ms", file=sys.stderr)
         other = monitor.stop()
     mm = statistics.median(matmuls)

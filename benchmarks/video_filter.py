@@ -35,7 +35,6 @@ import argparse
 import itertools
 import json
 import os
-import statistics
 import subprocess
 import sys
 import time
@@ -189,19 +188,6 @@ def grid(pred_dir: Path, name: str, gt_path: Path, fps: float) -> list[list[obje
     return rows
 
 
-def matmul_s(repeats: int = 5) -> float:
-    import torch
-
-    a, b = torch.randn(2048, 2048), torch.randn(2048, 2048)
-    a @ b
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        a @ b
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=48)
@@ -319,7 +305,7 @@ def main() -> int:
     timing_rows, walls = [], {}
     for label, extra in TIMED.items():
         walls[label] = run_predict(first, args.out / "timing", "--intrinsics", str(first_k), *extra)
-    matmul = matmul_s()
+    matmul = _report.matmul_seconds()
     other = monitor.stop()
     for label, wall in walls.items():
         per_frame_s = wall / args.frames
