@@ -46,6 +46,18 @@ CASES = {
         "--fuse",
         "none",
     ],
+    "onnx, paper inference: --outputs depth": [
+        "--runtime",
+        "onnx",
+        "--plane",
+        "network",
+        "--level",
+        "network",
+        "--fuse",
+        "none",
+        "--outputs",
+        "depth",
+    ],
     "torch: default outputs": ["--runtime", "torch"],
     "torch: --outputs depth": ["--runtime", "torch", "--outputs", "depth"],
 }
