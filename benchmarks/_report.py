@@ -170,3 +170,8 @@ def matmul_seconds(repeats: int = 5) -> float:
         a @ b
         times.append(time.perf_counter() - t0)
     return statistics.median(times)
+
+
+PAPER_INFERENCE = ["--plane", "network", "--level", "network", "--fuse", "none"]
+"""``predict`` options of the paper's inference (the pose net's plane and the network's own
+level, no stereo fusion), for the benchmarks that time it beside the defaults."""

@@ -427,13 +427,15 @@ three PNGs in ~15 instead of ~60 ms, ~10 % more bytes)."""
 
 
 def write_image_png(
-    path: PathLike, image: np.ndarray, compress_level: int = DEFAULT_PNG_COMPRESS_LEVEL
+    path: PathLike, image: np.ndarray, compress_level: int | None = DEFAULT_PNG_COMPRESS_LEVEL
 ) -> Path:
     """Write an RGB ``(H, W, 3)`` or gray ``(H, W)`` image as 8-bit PNG, atomically.
 
     ``uint8`` is written as is; float images are taken as ``[0, 1]`` (clipped, rounded).
-    ``compress_level`` 0..9 trades speed for size (``DEFAULT_PNG_COMPRESS_LEVEL``).
+    ``compress_level`` 0..9 trades speed for size (``None`` = ``DEFAULT_PNG_COMPRESS_LEVEL``).
     """
+    if compress_level is None:
+        compress_level = DEFAULT_PNG_COMPRESS_LEVEL
     image = np.asarray(image)
     if image.dtype != np.uint8:
         image = _float_to_u8(image)

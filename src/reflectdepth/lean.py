@@ -406,7 +406,8 @@ class LeanPredictor:
             fused = int((stereo > 0).sum())
         plane = np.minimum(plane_depth(normal, distance, K32, h, w), np.float32(self.max_depth))
         completed = np.where(water & (plane > 0), plane, depth)
-        scale = 1.0 if camera_height is None else float(camera_height) / distance
+        unit = predict_options.output_unit(camera_height, distance, self.unit_description)
+        scale = unit["scale"]
         return Prediction(
             depth=(completed * scale).astype(np.float32),
             mask=water.astype(bool),
@@ -415,14 +416,7 @@ class LeanPredictor:
             normal=normal.astype(np.float64),
             distance=distance * scale,
             K=K.astype(np.float64),
-            scale=scale,
-            unit="relative" if camera_height is None else "m",
-            unit_description=(
-                self.unit_description
-                if camera_height is None
-                else f"metres (scale = camera height {camera_height:g} m / plane distance)"
-            ),
-            camera_height=None if camera_height is None else float(camera_height),
+            **unit,
             mask_source="predicted" if user is None else "user",
             network_size=(net_w, net_h),
             plane_source=source,

@@ -74,6 +74,23 @@ def unit_description(pose_config: Mapping[str, Any]) -> str:
     )
 
 
+def output_unit(camera_height: float | None, distance: float, relative: str) -> dict[str, Any]:
+    """The unit fields of a :class:`~reflectdepth.prediction.Prediction` whose plane lies at
+    ``distance`` model units: ``scale`` (``camera_height / distance``, else 1), ``unit``
+    (``"m"`` or ``"relative"``), ``unit_description`` (``relative`` describes the model's
+    own unit) and ``camera_height``."""
+    if camera_height is None:
+        return {"scale": 1.0, "unit": "relative", "unit_description": relative,
+                "camera_height": None}  # fmt: skip
+    hgt = float(camera_height)
+    return {
+        "scale": hgt / distance,
+        "unit": "m",
+        "unit_description": f"metres (scale = camera height {hgt:g} m / plane distance)",
+        "camera_height": hgt,
+    }
+
+
 def model_description(
     predictor: Any, networks: Mapping[str, Mapping[str, Any]], device: str
 ) -> dict[str, Any]:

@@ -466,9 +466,9 @@ class Predictor:
 
         out = []
         for i in range(b):
-            hgt = camera_heights[i]
             d = float(distance[i])
-            scale = 1.0 if hgt is None else float(hgt) / d
+            unit = predict_options.output_unit(camera_heights[i], d, self.unit_description)
+            scale = unit["scale"]
             out.append(
                 Prediction(
                     depth=(completed[i, 0].cpu().numpy() * scale).astype(np.float32),
@@ -478,14 +478,7 @@ class Predictor:
                     normal=normal[i].double().cpu().numpy(),
                     distance=d * scale,
                     K=K[i].double().cpu().numpy(),
-                    scale=scale,
-                    unit="relative" if hgt is None else "m",
-                    unit_description=(
-                        self.unit_description
-                        if hgt is None
-                        else f"metres (scale = camera height {hgt:g} m / plane distance)"
-                    ),
-                    camera_height=None if hgt is None else float(hgt),
+                    **unit,
                     mask_source="predicted" if user_mask is None else "user",
                     network_size=(int(x_n.shape[-1]), int(x_n.shape[-2])),
                     plane_source=sources[i],

@@ -95,10 +95,9 @@ def save_side_by_side(
 ) -> None:
     """Save :func:`side_by_side` as a PNG, atomically (``compress_level``: zlib level,
     default :data:`reflectdepth.io.DEFAULT_PNG_COMPRESS_LEVEL`)."""
-    from reflectdepth.io import DEFAULT_PNG_COMPRESS_LEVEL, write_image_png
+    from reflectdepth.io import write_image_png
 
-    level = DEFAULT_PNG_COMPRESS_LEVEL if compress_level is None else compress_level
-    write_image_png(path, side_by_side(image, mask, depth, unit, titles, gt_depth), level)
+    write_image_png(path, side_by_side(image, mask, depth, unit, titles, gt_depth), compress_level)
 
 
 PANEL_WIDTH = 480
@@ -269,10 +268,9 @@ def save_depth_colorbar_png(
 ) -> None:
     """Write :func:`depth_with_colorbar` as an 8-bit PNG, atomically (``compress_level`` as
     in :func:`save_side_by_side`)."""
-    from reflectdepth.io import DEFAULT_PNG_COMPRESS_LEVEL, write_image_png
+    from reflectdepth.io import write_image_png
 
-    level = DEFAULT_PNG_COMPRESS_LEVEL if compress_level is None else compress_level
-    write_image_png(path, depth_with_colorbar(depth, unit, cmap), level)
+    write_image_png(path, depth_with_colorbar(depth, unit, cmap), compress_level)
 
 
 def _pyplot():  # noqa: ANN202 (matplotlib.pyplot)
