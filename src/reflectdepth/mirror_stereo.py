@@ -94,6 +94,83 @@ def _remap_maps(K: np.ndarray, rotation: np.ndarray, height: int, width: int) ->
     return uv.astype(np.float32)
 
 
+@dataclasses.dataclass
+class _Matches:
+    """The rectified matches of :func:`_match`: ``disp`` (H, W) rectified disparity (pixels)
+    of each rectified real pixel, ``good`` (H, W) the trusted ones, ``virt_map`` (H, W, 2)
+    the photo pixel each rectified virtual pixel samples, ``r_rect`` the rectifying rotation."""
+
+    disp: np.ndarray
+    good: np.ndarray
+    virt_map: np.ndarray
+    r_rect: np.ndarray
+
+
+def _match(
+    gray: np.ndarray,
+    dry: np.ndarray,
+    water: np.ndarray,
+    K: np.ndarray,
+    n: np.ndarray,
+    *,
+    block_size: int,
+    max_depth: float,
+    uniqueness: int,
+    mode: str | None,
+) -> _Matches:
+    """SGBM between the ``dry`` pixels of the photo and the ``water`` pixels of its mirror
+    image, rectified with the unit normal ``n`` (module docstring)."""
+    height, width = gray.shape
+    r_rect = rectifying_rotation(n)
+    F = np.diag([1.0, -1.0, 1.0])
+    r_virtual = F @ (np.eye(3) - 2.0 * np.outer(n, n))
+    # the flipped photo is the virtual camera's image; sample it through the unflip
+    flip_rows = 2.0 * K[1, 2]
+    real_map = _remap_maps(K, r_rect, height, width)
+    virt_map = _remap_maps(K, r_rect @ r_virtual.T, height, width)
+    virt_map[..., 1] = np.where(virt_map[..., 1] > -1e5, flip_rows - virt_map[..., 1], -1e6)
+    clahe = cv2.createCLAHE(clipLimit=3.0, tileGridSize=(4, 4))
+    eq = clahe.apply(gray)
+
+    def rectify(img: np.ndarray, maps: np.ndarray, interp: int) -> np.ndarray:
+        return cv2.remap(img, maps[..., 0], maps[..., 1], interp, borderValue=0)
+
+    real = rectify(np.where(dry, eq, 0).astype(np.uint8), real_map, cv2.INTER_LINEAR)
+    real_dry = rectify(dry.astype(np.uint8), real_map, cv2.INTER_NEAREST) > 0
+    virt_water = rectify(water.astype(np.uint8), virt_map, cv2.INTER_NEAREST) > 0
+    # the reflection is dim: equalise it on its own so both views span the same range
+    water_eq = clahe.apply(np.where(water, gray, 0).astype(np.uint8))
+    virt = rectify(np.where(water, water_eq, 0).astype(np.uint8), virt_map, cv2.INTER_LINEAR)
+
+    fy = K[1, 1]
+    num_disp = int(np.ceil(height / 16.0)) * 16
+    min_disp = 2.0 * fy / max_depth
+    pad = num_disp  # SGBM leaves its left border (the top rows here) unmatched
+    left = cv2.copyMakeBorder(np.ascontiguousarray(real.T), 0, 0, pad, 0, cv2.BORDER_CONSTANT)
+    right = cv2.copyMakeBorder(np.ascontiguousarray(virt.T), 0, 0, pad, 0, cv2.BORDER_CONSTANT)
+    sgbm = cv2.StereoSGBM_create(
+        minDisparity=0,
+        numDisparities=num_disp,
+        blockSize=block_size,
+        P1=8 * block_size**2,
+        P2=32 * block_size**2,
+        disp12MaxDiff=1,
+        uniquenessRatio=uniqueness,
+        speckleWindowSize=100,
+        speckleRange=2,
+        mode=SGBM_MODES[SGBM_MODE if mode is None else mode],
+    )
+    disp = sgbm.compute(left, right).astype(np.float32)[:, pad:].T / 16.0  # (H, W) rectified
+    rows = np.arange(height, dtype=np.float32)[:, None] - disp
+    cols = np.broadcast_to(np.arange(width, dtype=np.float32)[None, :], disp.shape)
+    hit = cv2.remap(
+        virt_water.astype(np.uint8), cols.astype(np.float32), rows.astype(np.float32),
+        cv2.INTER_NEAREST, borderValue=0,
+    ) > 0  # fmt: skip
+    good = (disp >= max(min_disp, 1.0)) & real_dry & hit
+    return _Matches(disp, good, virt_map, r_rect)
+
+
 def mirror_stereo_depth(
     image: np.ndarray,
     mask: np.ndarray,
@@ -135,54 +212,15 @@ def mirror_stereo_depth(
     empty = StereoDepth(np.zeros((height, width), np.float32), 0.0)
     if not mask.any() or not dry.any():
         return empty
-    r_rect = rectifying_rotation(n)
-    F = np.diag([1.0, -1.0, 1.0])
-    r_virtual = F @ (np.eye(3) - 2.0 * np.outer(n, n))
-    # the flipped photo is the virtual camera's image; sample it through the unflip
-    flip_rows = 2.0 * K[1, 2]
-    real_map = _remap_maps(K, r_rect, height, width)
-    virt_map = _remap_maps(K, r_rect @ r_virtual.T, height, width)
-    virt_map[..., 1] = np.where(virt_map[..., 1] > -1e5, flip_rows - virt_map[..., 1], -1e6)
-    clahe = cv2.createCLAHE(clipLimit=3.0, tileGridSize=(4, 4))
-    eq = clahe.apply(gray)
-
-    def rectify(img: np.ndarray, maps: np.ndarray, interp: int) -> np.ndarray:
-        return cv2.remap(img, maps[..., 0], maps[..., 1], interp, borderValue=0)
-
-    real = rectify(np.where(dry, eq, 0).astype(np.uint8), real_map, cv2.INTER_LINEAR)
-    real_dry = rectify(dry.astype(np.uint8), real_map, cv2.INTER_NEAREST) > 0
-    virt_water = rectify(mask.astype(np.uint8), virt_map, cv2.INTER_NEAREST) > 0
-    # the reflection is dim: equalise it on its own so both views span the same range
-    water_eq = clahe.apply(np.where(mask, gray, 0).astype(np.uint8))
-    virt = rectify(np.where(mask, water_eq, 0).astype(np.uint8), virt_map, cv2.INTER_LINEAR)
-
+    found = _match(
+        gray, dry, mask, K, n,
+        block_size=block_size, max_depth=max_depth, uniqueness=uniqueness, mode=mode,
+    )  # fmt: skip
     fy = K[1, 1]
-    num_disp = int(np.ceil(height / 16.0)) * 16
-    min_disp = 2.0 * fy / max_depth
-    pad = num_disp  # SGBM leaves its left border (the top rows here) unmatched
-    left = cv2.copyMakeBorder(np.ascontiguousarray(real.T), 0, 0, pad, 0, cv2.BORDER_CONSTANT)
-    right = cv2.copyMakeBorder(np.ascontiguousarray(virt.T), 0, 0, pad, 0, cv2.BORDER_CONSTANT)
-    sgbm = cv2.StereoSGBM_create(
-        minDisparity=0,
-        numDisparities=num_disp,
-        blockSize=block_size,
-        P1=8 * block_size**2,
-        P2=32 * block_size**2,
-        disp12MaxDiff=1,
-        uniquenessRatio=uniqueness,
-        speckleWindowSize=100,
-        speckleRange=2,
-        mode=SGBM_MODES[SGBM_MODE if mode is None else mode],
+    disp, r_rect = found.disp, found.r_rect
+    z_rect = np.where(found.good, 2.0 * distance * fy / np.maximum(disp, 1e-6), 0.0).astype(
+        np.float32
     )
-    disp = sgbm.compute(left, right).astype(np.float32)[:, pad:].T / 16.0  # (H, W) rectified
-    rows = np.arange(height, dtype=np.float32)[:, None] - disp
-    cols = np.broadcast_to(np.arange(width, dtype=np.float32)[None, :], disp.shape)
-    hit = cv2.remap(
-        virt_water.astype(np.uint8), cols.astype(np.float32), rows.astype(np.float32),
-        cv2.INTER_NEAREST, borderValue=0,
-    ) > 0  # fmt: skip
-    good = (disp >= max(min_disp, 1.0)) & real_dry & hit
-    z_rect = np.where(good, 2.0 * distance * fy / np.maximum(disp, 1e-6), 0.0).astype(np.float32)
     # back to the photo's pixels: sample the rectified depth (nearest: no blending across
     # holes), then rectified depth -> z-depth along the photo's own ray
     back = _remap_maps(K, r_rect.T, height, width)  # rectified pixel of each photo pixel
