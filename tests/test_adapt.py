@@ -95,9 +95,9 @@ def photo_folder(tmp_path_factory):
     return root
 
 
-def _depth_params(path):
+def _depth_params(path, prefix="depth."):
     state, _ = io.load_weights(path)
-    return {k: v for k, v in state.items() if k.startswith("depth.")}
+    return {k: v for k, v in state.items() if k.startswith(prefix)}
 
 
 def test_adapt_end_to_end_on_plain_jpegs_with_exif_focal(photo_folder, tmp_path, capsys):
@@ -115,11 +115,15 @@ def test_adapt_end_to_end_on_plain_jpegs_with_exif_focal(photo_folder, tmp_path,
     assert all(i["k_source"].startswith("exif") for i in prepared.info)
     K_exif = intrinsics_from_exif(photo_folder / "p0.jpg", 256, 128)
     np.testing.assert_allclose(prepared.tensors["K"][0].numpy(), K_exif, rtol=1e-6)
-    # the bundle: adapted depth, the initial segmentation and pose; predicts with the
-    # reflection's plane by default
-    before, after = _depth_params(SHIPPED), _depth_params(run / "model.safetensors")
-    assert before.keys() == after.keys()
-    assert any(not torch.equal(before[k].float(), after[k].float()) for k in before)
+    # the bundle: adapted depth and pose (the photos' reflection normals), the initial
+    # segmentation; predicts with the reflection's plane by default
+    assert any(i["plane_source"] == "reflection" for i in prepared.info)
+    for prefix, changed in (("depth.", True), ("pose.", True), ("segmentation.", False)):
+        before = _depth_params(SHIPPED, prefix)
+        after = _depth_params(run / "model.safetensors", prefix)
+        assert before and before.keys() == after.keys()
+        moved = any(not torch.equal(before[k].float(), after[k].float()) for k in before)
+        assert moved == changed, prefix
     predictor = Predictor.from_weights(run / "model.safetensors")
     assert predictor.plane == "reflection" and predictor.seg_net is not None
     assert predictor.level == "stereo" and predictor.refine == "stereo"
@@ -127,6 +131,65 @@ def test_adapt_end_to_end_on_plain_jpegs_with_exif_focal(photo_folder, tmp_path,
     pred = predictor.predict(photo_folder / "p1.jpg")
     assert pred.depth.shape == (128, 256) and (pred.depth > 0).all()
     assert (run / "config.yaml").is_file() and (run / "last.ckpt").is_file()
+
+
+def test_plane_weight_0_keeps_the_initial_pose_net(photo_folder, tmp_path):
+    run = tmp_path / "run"
+    adapt(photo_folder, run, overrides=["max_steps=2", "batch_size=2", "plane_weight=0"],
+          progress=False)  # fmt: skip
+    before, after = (
+        _depth_params(SHIPPED, "pose."),
+        _depth_params(run / "model.safetensors", "pose."),
+    )
+    assert all(torch.equal(before[k].float(), after[k].float()) for k in before)
+
+
+def test_a_left_right_flip_mirrors_the_reflection_normal_as_the_dataset_does():
+    """The flipped photo (K's cx flipped) has the plane normal with x negated: the target the
+    adaptation's left-right flip gives the pose net."""
+    from reflectdepth.reflection_plane import estimate_plane_normal
+
+    s = render_scene(2, 256, 128, family="pond", pitch_deg=6.0, roll_deg=3.0, ripple=0.0)
+    K_flip = s.K.copy()
+    K_flip[0, 2] = (256 - 1) - K_flip[0, 2]
+    found = estimate_plane_normal(s.rgb[:, ::-1].copy(), s.mask[:, ::-1].copy(), K_flip)
+    mirrored = s.plane_normal * np.array([-1.0, 1.0, 1.0])
+    assert np.degrees(np.arccos(min(found.normal @ mirrored, 1.0))) < 1.0
+    assert np.degrees(np.arccos(min(found.normal @ s.plane_normal, 1.0))) > 4.0  # roll matters
+
+
+def test_plane_term_is_the_mean_distance_to_the_reflection_normal_and_trains_the_pose_net():
+    from reflectdepth.networks import PoseNet
+    from reflectdepth.training.adapt_objective import plane_term
+
+    torch.manual_seed(0)
+    net = PoseNet().eval()
+    image = torch.rand(3, 3, 32, 64)
+    mask = torch.zeros(3, 1, 32, 64)
+    mask[:, :, 20:] = 1
+    K = torch.tensor([[40.0, 0, 31.5], [0, 40.0, 15.5], [0, 0, 1]]).expand(3, 3, 3)
+    target = torch.nn.functional.normalize(torch.tensor([[0.05, 1.0, 0.1]] * 3), dim=1)
+    batch = {"image": image, "mask": mask, "K": K, "normal": target,
+             "plane_weight": torch.tensor([1.0, 0.0, 1.0])}  # fmt: skip
+    from reflectdepth import geometry
+
+    with torch.no_grad():
+        n = net(image * (1 - mask), geometry.flip_vertical(image, K))["normal"]
+        expected = ((n - target).norm(dim=1) * batch["plane_weight"]).sum() / 2
+        assert torch.allclose(plane_term(net, batch), expected)
+        none = dict(batch, plane_weight=torch.zeros(3))
+        assert float(plane_term(net, none)) == 0.0
+    net.train()
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    first = float(plane_term(net, batch))
+    for _ in range(20):
+        loss = plane_term(net, batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    net.eval()
+    with torch.no_grad():
+        assert float(plane_term(net, batch)) < 0.7 * first
 
 
 def test_adapt_resumes_an_interrupted_run_at_the_same_step(photo_folder, tmp_path, tiny_model):

@@ -15,9 +15,12 @@ default or ``--init``) is the prior; each photo's reflection adapts it:
 
    a robust (L1, median-centred) log loss: the stereo depth gives the shape where it matched
    and, weakly, the level in camera heights; the prior keeps the initial shape elsewhere
-   (scale-free). Stereo mismatches and the prior's errors cost linearly, not quadratically;
+   (scale-free). Stereo mismatches and the prior's errors cost linearly, not quadratically.
+   With ``plane_weight > 0`` the pose net learns, beside it, each photo's reflection normal
+   (``+ w_n · |n_pose − n_reflection|`` on the photos that have one): where the reflection
+   finds no plane, the pose net's normal is what ``predict`` falls back to;
 3. the result is one bundle ``RUN/model.safetensors`` + ``model.json``: the adapted depth
-   network with the initial segmentation and pose networks, predicting by default with the
+   (and pose) network with the initial segmentation network, predicting by default with the
    plane from the reflection.
 
 The run folder::
@@ -47,7 +50,7 @@ from reflectdepth import io
 from reflectdepth.data.augment import photometric_augment
 from reflectdepth.errors import UserError
 from reflectdepth.training.adapt_data import PreparedPhotos, find_photos, prepare_photos
-from reflectdepth.training.adapt_objective import adaptation_terms
+from reflectdepth.training.adapt_objective import adaptation_terms, plane_term
 from reflectdepth.training.config import (
     AdaptConfig,
     config_to_dict,
@@ -62,12 +65,17 @@ PREPARED_NAME = "prepared.safetensors"
 
 class PreparedDataset(torch.utils.data.Dataset):
     """Samples of :class:`PreparedPhotos`: ``image`` float (3, H, W) in [0, 1], ``image_aug``
-    (the networks' input), ``K`` (3, 3), ``mask``/``prior``/``stereo`` (1, H, W), with a
-    random left-right flip (``K``'s principal point flipped with it) when ``hflip > 0``."""
+    (the networks' input), ``K`` (3, 3), ``mask``/``prior``/``stereo`` (1, H, W), ``normal``
+    (3,) the plane normal prepared and ``plane_weight`` (scalar) 1 where it came from the
+    reflection, with a random left-right flip (``K``'s principal point and the normal's x
+    flipped with it) when ``hflip > 0``."""
 
     def __init__(self, prepared: PreparedPhotos, hflip: float = 0.0, photometric: float = 0.0):
         self.t = prepared.tensors
         self.hflip, self.photometric = float(hflip), float(photometric)
+        self.plane_weight = torch.tensor(
+            [float(i.get("plane_source") == "reflection") for i in prepared.info]
+        )
 
     def __len__(self) -> int:
         return int(self.t["image"].shape[0])
@@ -80,34 +88,50 @@ class PreparedDataset(torch.utils.data.Dataset):
             "mask": self.t["mask"][index].float(),
             "prior": self.t["prior"][index].float(),
             "stereo": self.t["stereo"][index].float(),
+            "normal": self.t["normal"][index].float().clone(),
+            "plane_weight": self.plane_weight[index],
         }
         if self.hflip > 0 and float(torch.rand(())) < self.hflip:
             width = image.shape[-1]
             for key in ("image", "mask", "prior", "stereo"):
                 sample[key] = sample[key].flip(-1)
             sample["K"][0, 2] = (width - 1) - sample["K"][0, 2]
+            sample["normal"][0] = -sample["normal"][0]  # the camera's x axis is mirrored
         augment = self.photometric > 0 and float(torch.rand(())) < self.photometric
         sample["image_aug"] = photometric_augment(sample["image"]) if augment else sample["image"]
         return sample
 
 
 class AdaptSystem(pl.LightningModule):
-    """Fine-tunes ``depth_net`` on prepared photos with the loss of the module docstring.
+    """Fine-tunes ``depth_net`` (and, with ``plane_weight > 0`` and a ``pose_net``, the pose
+    net) on prepared photos with the loss of the module docstring.
 
-    Logged every step: ``train/loss``, ``train/stereo``, ``train/prior``, ``train/smoothness``.
+    Logged every step: ``train/loss``, ``train/stereo``, ``train/prior``, ``train/smoothness``
+    and with the pose net ``train/plane``.
     """
 
-    def __init__(self, config: AdaptConfig | Mapping[str, Any], depth_net: torch.nn.Module):
+    def __init__(
+        self,
+        config: AdaptConfig | Mapping[str, Any],
+        depth_net: torch.nn.Module,
+        pose_net: torch.nn.Module | None = None,
+    ):
         super().__init__()
         if not isinstance(config, AdaptConfig):
             config = load_config("adapt", overrides=dict(config))
         self.cfg = config
         self.save_hyperparameters({"config": config_to_dict(config)})
         self.depth_net = depth_net
+        self.pose_net = pose_net if config.plane_weight > 0 else None
 
     def terms(self, batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """The loss and its terms (scalars) of one batch (:func:`adaptation_terms`)."""
-        return adaptation_terms(self.depth_net, batch, self.cfg)
+        """The loss and its terms (scalars) of one batch (:func:`adaptation_terms`, and
+        :func:`plane_term` for the pose net)."""
+        terms = adaptation_terms(self.depth_net, batch, self.cfg)
+        if self.pose_net is not None:
+            terms["plane"] = plane_term(self.pose_net, batch)
+            terms["loss"] = terms["loss"] + self.cfg.plane_weight * terms["plane"]
+        return terms
 
     def training_step(self, batch: Mapping[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
         terms = self.terms(batch)
@@ -126,9 +150,11 @@ class AdaptSystem(pl.LightningModule):
         return terms["loss"]
 
     def configure_optimizers(self) -> Any:
-        return torch.optim.Adam(
-            self.depth_net.parameters(), lr=self.cfg.lr, weight_decay=self.cfg.weight_decay
-        )
+        groups = [{"params": list(self.depth_net.parameters())}]
+        if self.pose_net is not None:
+            lr = self.cfg.lr if self.cfg.plane_lr is None else self.cfg.plane_lr
+            groups.append({"params": list(self.pose_net.parameters()), "lr": lr})
+        return torch.optim.Adam(groups, lr=self.cfg.lr, weight_decay=self.cfg.weight_decay)
 
 
 class StepProgress(Callback):
@@ -268,7 +294,7 @@ def adapt(
             raise UserError(f"{photos_dir}: no usable photo among {len(photos)} ({reasons})")
         prepared.save(prepared_path)
     pl.seed_everything(cfg.seed, workers=True, verbose=False)
-    system = AdaptSystem(cfg, nets["depth"].train())
+    system = AdaptSystem(cfg, nets["depth"].train(), nets["pose"].train())
     loss_before = mean_loss(system, prepared)
     budget_s = cfg.max_minutes * 60.0 - (time.monotonic() - started) - RESERVE_S
     if budget_s <= 0:
@@ -328,7 +354,7 @@ def adapt(
     networks = {
         "segmentation": nets["segmentation"],
         "depth": system.depth_net.eval(),
-        "pose": nets["pose"],
+        "pose": (system.pose_net or nets["pose"]).eval(),
     }
     extra = {
         "kind": "depth",

@@ -69,6 +69,26 @@ def adaptation_terms(
     return {"loss": loss, "stereo": stereo, "prior": prior, "smoothness": smooth}
 
 
+def plane_term(pose_net: torch.nn.Module, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
+    """The pose net's distance from the reflection's plane normal -> scalar.
+
+    ``batch``: ``image`` (B, 3, H, W) in [0, 1] (``image_aug``, when present, is the
+    network's input), ``mask`` (B, 1, H, W), ``K`` (B, 3, 3), ``normal`` (B, 3) the
+    reflection's unit normal and ``plane_weight`` (B,) 1 where the photo has one, else 0.
+    The mean over those photos of ``|n_pose − n_reflection|`` (for small angles the angle
+    in radians); 0 (attached to the graph) when none has one.
+    """
+    from reflectdepth import geometry
+
+    weight = batch["plane_weight"].float()
+    seen = batch.get("image_aug", batch["image"])
+    pose = pose_net(seen * (1.0 - batch["mask"]), geometry.flip_vertical(seen, batch["K"]))
+    error = (pose["normal"].float() - batch["normal"].float()).norm(dim=1)
+    if not bool((weight > 0).any()):
+        return (error * 0.0).sum()
+    return (error * weight).sum() / weight.sum()
+
+
 def step_range(steps: int, progress: bool, desc: str = "refine") -> Any:
     """``range(steps)``, behind a transient tqdm bar when ``progress``."""
     if not progress:

@@ -314,6 +314,11 @@ class AdaptConfig(CommonConfig):
     stereo_uniqueness: int = 20  # SGBM uniqueness ratio (chosen on synthetic scenes)
     stereo_max_depth: float = 50.0  # camera heights; farther matches are dropped
     prior_weight: float = 1.0  # keep the initial model's shape (scale-free log L1)
+    # the pose net learns each photo's reflection normal (where it has one), so that its
+    # normal, the fallback where the reflection finds no plane, fits the user's photos;
+    # 0 = keep the initial pose net
+    plane_weight: float = 1.0
+    plane_lr: float | None = None  # the pose net's learning rate (None = lr)
     smoothness: float = 1e-3
     min_water_fraction: float = 0.01  # photos with less predicted water are skipped
     max_minutes: float = 25.0  # wall-clock budget of the whole command (prepare + train)
@@ -336,11 +341,19 @@ class AdaptConfig(CommonConfig):
 
     def validate(self) -> None:
         super().validate()
-        for key in ("stereo_weight", "stereo_level_weight", "prior_weight", "smoothness"):
+        for key in (
+            "stereo_weight",
+            "stereo_level_weight",
+            "prior_weight",
+            "plane_weight",
+            "smoothness",
+        ):
             if not getattr(self, key) >= 0:
                 raise UserError(f"config {key}={getattr(self, key)}: must be >= 0")
         if not self.max_minutes > 0:
             raise UserError(f"config max_minutes={self.max_minutes}: must be > 0")
+        if self.plane_lr is not None and not self.plane_lr > 0:
+            raise UserError(f"config plane_lr={self.plane_lr}: must be > 0 (or null = lr)")
         if not 0.0 <= self.min_water_fraction < 1.0:
             raise UserError(
                 f"config min_water_fraction={self.min_water_fraction}: must be in [0, 1)"
