@@ -286,7 +286,7 @@ def adapt(
             photos, predictor, network_size, fov=fov, intrinsics=intrinsics,
             stereo=cfg.stereo,
             stereo_options={"uniqueness": cfg.stereo_uniqueness,
-                            "max_depth": cfg.stereo_max_depth},
+                            "max_depth": cfg.stereo_max_depth, "mode": cfg.stereo_mode},
             min_water_fraction=cfg.min_water_fraction, progress=progress, on_skip=on_skip,
         )  # fmt: skip
         if len(prepared) == 0:
@@ -354,7 +354,7 @@ def adapt(
     networks = {
         "segmentation": nets["segmentation"],
         "depth": system.depth_net.eval(),
-        "pose": (system.pose_net or nets["pose"]).eval(),
+        "pose": (nets["pose"] if system.pose_net is None else system.pose_net).eval(),
     }
     extra = {
         "kind": "depth",

@@ -313,6 +313,7 @@ class AdaptConfig(CommonConfig):
     stereo_level_weight: float = 0.15  # pull of the stereo's level (camera heights) vs shape
     stereo_uniqueness: int = 20  # SGBM uniqueness ratio (chosen on synthetic scenes)
     stereo_max_depth: float = 50.0  # camera heights; farther matches are dropped
+    stereo_mode: str | None = None  # SGBM mode (mirror_stereo.SGBM_MODES); None = SGBM_MODE
     prior_weight: float = 1.0  # keep the initial model's shape (scale-free log L1)
     # the pose net learns each photo's reflection normal (where it has one), so that its
     # normal, the fallback where the reflection finds no plane, fits the user's photos;
@@ -357,6 +358,12 @@ class AdaptConfig(CommonConfig):
         if not 0.0 <= self.min_water_fraction < 1.0:
             raise UserError(
                 f"config min_water_fraction={self.min_water_fraction}: must be in [0, 1)"
+            )
+        from reflectdepth.mirror_stereo import SGBM_MODES
+
+        if self.stereo_mode is not None and self.stereo_mode not in SGBM_MODES:
+            raise UserError(
+                f"config stereo_mode={self.stereo_mode!r}: expected one of {sorted(SGBM_MODES)}"
             )
         if not self.stereo_max_depth > 1:
             raise UserError(f"config stereo_max_depth={self.stereo_max_depth}: must be > 1")
