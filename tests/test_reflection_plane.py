@@ -13,6 +13,7 @@ from reflectdepth.reflection_plane import (
     MAX_ABOVE_HORIZON,
     MAX_DISAGREEMENT_DEG,
     MAX_ROLL_DEG,
+    _two_nearest,
     above_horizon_fraction,
     check_plane_normal,
     estimate_plane_normal,
@@ -94,6 +95,15 @@ def test_rendered_scenes_recover_the_pitch_and_roll():
         errors.append(angle_deg(found.normal, s.plane_normal))
         level.append(angle_deg(np.array([0.0, 1.0, 0.0]), s.plane_normal))
     assert max(errors) < 1.0 and min(level) > 6.0
+
+
+def test_two_nearest_matches_a_brute_force_search():
+    rng = np.random.default_rng(0)
+    queries, items = rng.random((300, 128), np.float32), rng.random((200, 128), np.float32)
+    index, dist = _two_nearest(queries, items, chunk=64)
+    full = np.linalg.norm(queries[:, None].astype(np.float64) - items[None], axis=2)
+    np.testing.assert_array_equal(index, np.argsort(full, axis=1)[:, :2])
+    np.testing.assert_allclose(dist, np.sort(full, axis=1)[:, :2], rtol=1e-4)
 
 
 def test_constant_baseline_with_the_reflection_plane():

@@ -192,19 +192,40 @@ def reflection_correspondences(
     )
     if desc_a is None or desc_b is None or len(keys_a) < 2 or len(keys_b) < 2:
         return empty, empty
-    p, q = [], []
-    for pair in cv2.BFMatcher(cv2.NORM_L2).knnMatch(desc_a, desc_b, k=2):
-        if len(pair) < 2 or pair[0].distance >= ratio * pair[1].distance:
-            continue
-        a = keys_a[pair[0].queryIdx].pt
-        b = keys_b[pair[0].trainIdx].pt
-        b_photo = (b[0], height - 1 - b[1])  # undo the flip: the reflection's pixel
-        if abs(a[0] - b[0]) < column_band * width and b_photo[1] > a[1]:
-            p.append(a)
-            q.append(b_photo)
-    if not p:
+    a = np.array([k.pt for k in keys_a], np.float64)
+    b = np.array([k.pt for k in keys_b], np.float64)
+    b[:, 1] = height - 1 - b[:, 1]  # undo the flip: the reflection's pixels
+    two, dist = _two_nearest(desc_a, desc_b)
+    best = b[two[:, 0]]
+    keep = (
+        (dist[:, 0] < ratio * dist[:, 1])
+        & (np.abs(a[:, 0] - best[:, 0]) < column_band * width)
+        & (best[:, 1] > a[:, 1])  # the reflection lies below its source
+    )
+    if not keep.any():
         return empty, empty
-    return np.asarray(p, np.float64), np.asarray(q, np.float64)
+    return a[keep], best[keep]
+
+
+def _two_nearest(
+    queries: np.ndarray, items: np.ndarray, chunk: int = 2048
+) -> tuple[np.ndarray, np.ndarray]:
+    """Indices ``(N, 2)`` and L2 distances ``(N, 2)`` of the two nearest ``items`` (M >= 2
+    rows) to each of the ``queries``, nearest first: the squared distances through one
+    matrix product per ``chunk`` of queries (bounded memory for large photos)."""
+    items = np.asarray(items, np.float32)
+    norms = (items * items).sum(1)
+    index = np.empty((len(queries), 2), np.int64)
+    dist = np.empty((len(queries), 2), np.float64)
+    for start in range(0, len(queries), chunk):
+        q = np.asarray(queries[start : start + chunk], np.float32)
+        d2 = (q * q).sum(1)[:, None] + norms[None, :] - 2.0 * (q @ items.T)
+        two = np.argpartition(d2, 1, axis=1)[:, :2]
+        pair = np.take_along_axis(d2, two, axis=1)
+        order = np.argsort(pair, axis=1)
+        index[start : start + chunk] = np.take_along_axis(two, order, 1)
+        dist[start : start + chunk] = np.sqrt(np.maximum(np.take_along_axis(pair, order, 1), 0))
+    return index, dist
 
 
 def estimate_plane_normal(
