@@ -26,21 +26,10 @@ from PIL import Image
 from reflection_teacher import candidate_land
 
 from reflectdepth import io
+from reflectdepth.lean import plane_depth
 from reflectdepth.predictor import Predictor, default_weights_path
 
 FACTORS = (1.0, 1.1, 1.25, 1.5, 2.0, 3.0)
-
-
-def plane_depth(K: np.ndarray, normal: np.ndarray, distance: float, shape) -> np.ndarray:
-    """``float (H, W)``: z-depth of the water plane along each pixel's ray (``inf`` where the
-    ray does not meet it)."""
-    height, width = shape
-    v, u = np.mgrid[0:height, 0:width].astype(np.float64)
-    rays = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(np.asarray(K, np.float64)).T
-    n = np.asarray(normal, np.float64)
-    cos = rays @ (n / np.linalg.norm(n))
-    with np.errstate(divide="ignore"):
-        return np.where(cos > 0, distance / cos, np.inf)
 
 
 def main() -> None:
@@ -64,7 +53,10 @@ def main() -> None:
         pred = predictor.predict(image, K=K)
         mask = pred.mask.astype(bool)
         cand = candidate_land(mask, K, pred.normal)
-        ratio = pred.network_depth / plane_depth(K, pred.normal, pred.distance, mask.shape)
+        z_plane = plane_depth(pred.normal, pred.distance, K, *mask.shape)  # 0: no hit
+        ratio = np.divide(
+            pred.network_depth, z_plane, out=np.zeros_like(z_plane), where=z_plane > 0
+        )
         missed = gt & ~mask
         gt_total += gt.sum()
         missed_total += missed.sum()

@@ -40,6 +40,7 @@ import numpy as np
 from PIL import Image
 
 from reflectdepth import io, mirror_stereo
+from reflectdepth.intrinsics import pixel_rays
 from reflectdepth.predictor import Predictor, default_weights_path
 
 #: Rays at least this far (degrees) below the horizon of the plane count as meeting the water.
@@ -73,12 +74,10 @@ def below_horizon(
 ) -> np.ndarray:
     """``bool (H, W)``: pixels whose ray meets the water plane at least ``margin_deg`` below
     the horizon (``ray · n > sin(margin) |ray|``, ``n`` camera → water, DESIGN.md §2)."""
-    height, width = shape
     n = np.asarray(normal, np.float64)
     n = n / np.linalg.norm(n)
-    v, u = np.mgrid[0:height, 0:width].astype(np.float64)
-    rays = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(np.asarray(K, np.float64)).T
-    return (rays @ n) > np.sin(np.radians(margin_deg)) * np.linalg.norm(rays, axis=-1)
+    rays = pixel_rays(K, *shape)  # (3, H, W)
+    return np.tensordot(n, rays, 1) > np.sin(np.radians(margin_deg)) * np.linalg.norm(rays, axis=0)
 
 
 def water_top(mask: np.ndarray, min_fraction: float = MIN_COMPONENT_FRACTION) -> np.ndarray:

@@ -202,8 +202,6 @@ def reflection_correspondences(
         & (np.abs(a[:, 0] - best[:, 0]) < column_band * width)
         & (best[:, 1] > a[:, 1])  # the reflection lies below its source
     )
-    if not keep.any():
-        return empty, empty
     return a[keep], best[keep]
 
 
