@@ -113,6 +113,9 @@ def test_adapt_end_to_end_on_plain_jpegs_with_exif_focal(photo_folder, tmp_path,
     assert summary["used"] == 3 and summary["steps"] == 3 and summary["skipped"] == []
     prepared = PreparedPhotos.load(run / "prepared.safetensors")
     assert all(i["k_source"].startswith("exif") for i in prepared.info)
+    # three photos are too few to measure the folder's depth range: the prior keeps its own
+    assert all("stereo_slope" in i for i in prepared.info)
+    assert summary["folder_slope"] is None and summary["prior_slope"] == 1.0
     K_exif = intrinsics_from_exif(photo_folder / "p0.jpg", 256, 128)
     np.testing.assert_allclose(prepared.tensors["K"][0].numpy(), K_exif, rtol=1e-6)
     # the bundle: adapted depth and pose (the photos' reflection normals), the initial
@@ -135,8 +138,11 @@ def test_adapt_end_to_end_on_plain_jpegs_with_exif_focal(photo_folder, tmp_path,
 
 def test_plane_weight_0_keeps_the_initial_pose_net(photo_folder, tmp_path):
     run = tmp_path / "run"
-    adapt(photo_folder, run, overrides=["max_steps=2", "batch_size=2", "plane_weight=0"],
-          progress=False)  # fmt: skip
+    summary = adapt(
+        photo_folder, run, progress=False,
+        overrides=["max_steps=2", "batch_size=2", "plane_weight=0", "prior_slope=0.5"],
+    )  # fmt: skip
+    assert summary["prior_slope"] == 0.5  # a given slope overrides the folder's
     before, after = (
         _depth_params(SHIPPED, "pose."),
         _depth_params(run / "model.safetensors", "pose."),
@@ -262,7 +268,13 @@ def test_adapt_bad_input_is_clear_and_skips_only_what_it_must(photo_folder, tmp_
 
 def test_adapt_rejects_bad_options_before_any_work(photo_folder, tmp_path, capsys):
     run = tmp_path / "run"
-    for extra in (["--steps", "0"], ["--max-minutes", "-1"], ["prior_weight=-1"], ["bogus=1"]):
+    for extra in (
+        ["--steps", "0"],
+        ["--max-minutes", "-1"],
+        ["prior_weight=-1"],
+        ["prior_slope=0"],
+        ["bogus=1"],
+    ):
         assert cli.main(["adapt", str(photo_folder), "--out", str(run), *extra]) == 1
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "internal error" not in err[0], err

@@ -122,6 +122,16 @@ def _add_model_args(p: argparse.ArgumentParser, precision: str = "fp32") -> None
         "has matches (a smooth factor; photos with the network's plane are left alone; "
         "~5 ms on top of the stereo level); default: the model's (the shipped model: stereo)",
     )  # fmt: skip
+    p.add_argument(
+        "--depth-slope", type=float, default=None, metavar="B",
+        help="the dry depth's range: the network's log depth scaled by B about its median "
+        "(B < 1 brings near and far closer together); adapt measures B on your photos' "
+        "reflections and its bundles carry it; default: the model's (the shipped model: 1)",
+    )  # fmt: skip
+
+
+#: The prediction options the shared arguments above give (None = the model's default).
+PREDICT_CHOICES = ("plane", "level", "fuse", "depth_slope")
 
 
 def _model_kwargs(args: argparse.Namespace) -> dict:
@@ -131,7 +141,7 @@ def _model_kwargs(args: argparse.Namespace) -> dict:
 
     precision = resolve_precision(args.precision, args.device, getattr(args, "runtime", "torch"))
     options = {"precision": precision, "channels_last": precision != "fp32"}
-    choices = {key: getattr(args, key, None) for key in ("plane", "level", "fuse")}
+    choices = {key: getattr(args, key, None) for key in PREDICT_CHOICES}
     return {**options, **choices}
 
 
@@ -257,7 +267,7 @@ def _predictor(args: argparse.Namespace) -> Any:
     if args.runtime == "onnx" and plain:
         from reflectdepth.lean import LeanPredictor
 
-        choices = {key: getattr(args, key, None) for key in ("plane", "level", "fuse")}
+        choices = {key: getattr(args, key, None) for key in PREDICT_CHOICES}
 
         def log(line: str) -> None:
             print(f"reflectdepth: {line}", file=sys.stderr)

@@ -198,8 +198,8 @@ def plane_depth(normal: np.ndarray, distance: float, K: np.ndarray, h: int, w: i
 class LeanPredictor:
     """Image → :class:`Prediction` on onnxruntime (module docstring); one image at a time.
 
-    Build it with :meth:`from_weights`. ``plane``, ``level`` and ``fuse`` as in
-    :class:`~reflectdepth.predictor.Predictor` (``None`` = the bundle's defaults).
+    Build it with :meth:`from_weights`. ``plane``, ``level``, ``fuse`` and ``depth_slope`` as
+    in :class:`~reflectdepth.predictor.Predictor` (``None`` = the bundle's defaults).
     """
 
     runtime = "onnx"
@@ -215,6 +215,7 @@ class LeanPredictor:
         plane: str | None = None,
         level: str | None = None,
         fuse: str | None = None,
+        depth_slope: float | None = None,
         threads: int = 0,
     ) -> None:
         from reflectdepth.runtime import onnx_session
@@ -231,7 +232,9 @@ class LeanPredictor:
             )
             for name, entry in manifest["networks"].items()
         }
-        options: dict[str, Any] = {"plane": plane, "level": level, "fuse": fuse}
+        options: dict[str, Any] = {
+            "plane": plane, "level": level, "fuse": fuse, "depth_slope": depth_slope
+        }  # fmt: skip
         trained = bundle_defaults(self.config, options)
         for name, choices in (("plane", PLANE_SOURCES), ("level", LEVEL_SOURCES),
                               ("fuse", FUSE_SOURCES)):  # fmt: skip
@@ -240,6 +243,7 @@ class LeanPredictor:
                     f"{name} must be one of {', '.join(choices)}, got {options[name]!r}"
                 )
         self.plane, self.level, self.fuse = options["plane"], options["level"], options["fuse"]
+        self.depth_slope = predict_options.check_depth_slope(options["depth_slope"])
         if threshold is None:
             threshold = DEFAULT_THRESHOLD if trained is None else trained
         if not 0.0 < threshold < 1.0:
@@ -362,6 +366,10 @@ class LeanPredictor:
 
             estimate = self._worker().submit(estimate_plane_normal, rgb, water, K)
         depth_n = self._run("depth", image=x_n[None], mask=mask_n[None, None])["depth"][0, 0]
+        if self.depth_slope != 1.0:
+            from reflectdepth.depth_range import with_log_slope
+
+            depth_n = with_log_slope(depth_n, self.depth_slope, where=mask_n < 0.5)
         pose = self._run(
             "pose", real=(x_n * (1.0 - mask_n))[None], virtual=flip_vertical(x_n, K_n)[None]
         )

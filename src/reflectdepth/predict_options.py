@@ -45,10 +45,11 @@ def default_weights_path() -> Path:
 
 
 def bundle_defaults(config: Mapping[str, Any], options: MutableMapping[str, Any]) -> float | None:
-    """Fill the ``plane``, ``level``, ``refine`` and ``fuse`` entries of ``options`` that are
-    ``None`` or missing from a weights bundle's JSON ``config``: its ``"predict"`` entry, else
-    what the model was trained with (a model trained on the reflection plane or the
-    photometric level uses it). Returns the bundle's water threshold (``None`` = default)."""
+    """Fill the ``plane``, ``level``, ``refine``, ``fuse`` and ``depth_slope`` entries of
+    ``options`` that are ``None`` or missing from a weights bundle's JSON ``config``: its
+    ``"predict"`` entry, else what the model was trained with (a model trained on the
+    reflection plane or the photometric level uses it; ``depth_slope`` 1). Returns the
+    bundle's water threshold (``None`` = default)."""
     train = config.get("train_config") or {}
     defaults = config.get("predict") or {}
     if options.get("plane") is None:
@@ -60,8 +61,21 @@ def bundle_defaults(config: Mapping[str, Any], options: MutableMapping[str, Any]
         options["refine"] = str(defaults.get("refine", "photometric"))
     if options.get("fuse") is None:
         options["fuse"] = str(defaults.get("fuse", "none"))
+    if options.get("depth_slope") is None:
+        options["depth_slope"] = float(defaults.get("depth_slope", 1.0))
     threshold = train.get("seg_threshold", train.get("threshold"))
     return None if threshold is None else float(threshold)
+
+
+def check_depth_slope(slope: Any) -> float:
+    """``depth_slope`` as a float; :class:`UserError` unless it is finite and in (0, 3]."""
+    try:
+        value = float(slope)
+    except (TypeError, ValueError):
+        raise UserError(f"depth slope must be a number, got {slope!r}") from None
+    if not 0.0 < value <= 3.0:  # also rejects NaN
+        raise UserError(f"depth slope must be in (0, 3], got {slope!r}")
+    return value
 
 
 def unit_description(pose_config: Mapping[str, Any]) -> str:
@@ -95,8 +109,8 @@ def model_description(
     predictor: Any, networks: Mapping[str, Mapping[str, Any]], device: str
 ) -> dict[str, Any]:
     """The JSON description of a predictor recorded next to outputs: its ``source``,
-    ``network_size``, ``threshold``, ``runtime``, ``precision``, ``plane``, ``level`` and
-    ``fuse`` attributes, the ``networks``' configs and the ``device``."""
+    ``network_size``, ``threshold``, ``runtime``, ``precision``, ``plane``, ``level``,
+    ``fuse`` and ``depth_slope`` attributes, the ``networks``' configs and the ``device``."""
     size = predictor.network_size
     return {
         "weights": predictor.source,
@@ -106,6 +120,7 @@ def model_description(
         "device": device,
         **{key: getattr(predictor, key) for key in ("runtime", "precision", "plane", "level")},
         "fuse": predictor.fuse,
+        "depth_slope": predictor.depth_slope,
     }
 
 

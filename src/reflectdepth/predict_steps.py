@@ -219,6 +219,21 @@ def photometric_level_factors(
     return factors[:, None, None, None].to(depth_n)
 
 
+def apply_depth_slope(depth_n: torch.Tensor, mask_n: torch.Tensor, slope: float) -> torch.Tensor:
+    """``depth_slope``: each image's network depth ``depth_n`` (B, 1, h, w) with its log depth
+    scaled by ``slope`` about its median over the dry pixels (``mask_n`` (B, 1, h, w) < 0.5;
+    :func:`~reflectdepth.depth_range.with_log_slope`, the NumPy code the torch-free predictor
+    runs) -> a new tensor like ``depth_n``."""
+    from reflectdepth.depth_range import with_log_slope
+
+    out = torch.empty_like(depth_n)
+    for i in range(depth_n.shape[0]):
+        dry = mask_n[i, 0].float().cpu().numpy() < 0.5
+        scaled = with_log_slope(depth_n[i, 0].float().cpu().numpy(), slope, where=dry)
+        out[i, 0] = torch.from_numpy(scaled).to(depth_n)
+    return out
+
+
 def fuse_stereo(depth: torch.Tensor, stereo: Sequence[np.ndarray | None]) -> list[int]:
     """``fuse="stereo"``: correct ``depth`` (B, 1, H, W) in place towards each image's stereo
     depth ``stereo[i]`` (H, W; :func:`~reflectdepth.mirror_stereo.stereo_correction`).

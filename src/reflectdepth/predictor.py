@@ -120,6 +120,10 @@ class Predictor:
             where it has matches (:func:`~reflectdepth.mirror_stereo.stereo_correction`, a
             smooth factor; photos whose normal is the pose net's are left alone), after the
             level; ``"none"`` leaves the network's depth as it is.
+        depth_slope: the dry depth's range: the network's log depth scaled by this factor
+            about its median over the dry pixels, before the level
+            (:func:`~reflectdepth.depth_range.with_log_slope`); 1 (the default) leaves it.
+            An ``adapt`` bundle carries its photos' own slope.
 
     The defaults of precision, channels-last and compile are the measured winners of
     ``reflectdepth bench`` on CPU (BENCHMARKS.md, "Performance" sections).
@@ -142,6 +146,7 @@ class Predictor:
         level: str = "network",
         refine: str = "photometric",
         fuse: str = "none",
+        depth_slope: float = 1.0,
     ) -> None:
         missing = [name for name in ("depth", "pose") if name not in networks]
         if missing:
@@ -176,6 +181,7 @@ class Predictor:
         self.level = _one_of("level", level, LEVEL_SOURCES)
         self.refine = _one_of("refine", refine, REFINE_OBJECTIVES)
         self.fuse = _one_of("fuse", fuse, FUSE_SOURCES)
+        self.depth_slope = predict_options.check_depth_slope(depth_slope)
         self.channels_last, self.compile = bool(channels_last), bool(compile)
         self._infer = self._inference_networks()
 
@@ -411,6 +417,8 @@ class Predictor:
             prob_n = self._segment(x_n, user_mask_n)
             mask_n = (prob_n >= self.threshold).float()
             depth_n, pose = self._networks_forward(depth_net, pose_net, x_n, K_n, mask_n)
+            if self.depth_slope != 1.0:
+                depth_n = predict_steps.apply_depth_slope(depth_n, mask_n, self.depth_slope)
             normal, distance = pose["normal"].float(), pose["distance"].float()
             if any(n is not None for n in plane_normals):
                 normal = normal.clone()

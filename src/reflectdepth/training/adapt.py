@@ -16,6 +16,10 @@ default or ``--init``) is the prior; each photo's reflection adapts it:
    a robust (L1, median-centred) log loss: the stereo depth gives the shape where it matched
    and, weakly, the level in camera heights; the prior keeps the initial shape elsewhere
    (scale-free). Stereo mismatches and the prior's errors cost linearly, not quadratically.
+   The prior's log depth is first scaled about its median by the folder's slope
+   (``prior_slope``; by default the median over the photos of the stereo depth's slope
+   against the prior's, :mod:`reflectdepth.depth_range`): the prior keeps its shape, the
+   reflection sets its depth range;
    With ``plane_weight > 0`` the pose net learns, beside it, each photo's reflection normal
    (``+ w_n · |n_pose − n_reflection|`` on the photos that have one): where the reflection
    finds no plane, the pose net's normal is what ``predict`` falls back to;
@@ -48,6 +52,7 @@ from lightning.pytorch.callbacks import Callback
 
 from reflectdepth import io
 from reflectdepth.data.augment import photometric_augment
+from reflectdepth.depth_range import folder_slope
 from reflectdepth.errors import UserError
 from reflectdepth.training.adapt_data import PreparedPhotos, find_photos, prepare_photos
 from reflectdepth.training.adapt_objective import adaptation_terms, plane_term
@@ -281,7 +286,9 @@ def adapt(
             if on_skip is not None:
                 on_skip(name, reason)
     else:
-        predictor = Predictor.from_weights(init_path, plane="reflection", level="network")
+        predictor = Predictor.from_weights(
+            init_path, plane="reflection", level="network", fuse="none"
+        )
         prepared = prepare_photos(
             photos, predictor, network_size, fov=fov, intrinsics=intrinsics,
             stereo=cfg.stereo,
@@ -293,6 +300,9 @@ def adapt(
             reasons = "; ".join(f"{n}: {r}" for n, r in prepared.skipped[:3])
             raise UserError(f"{photos_dir}: no usable photo among {len(photos)} ({reasons})")
         prepared.save(prepared_path)
+    measured = folder_slope(i.get("stereo_slope") for i in prepared.info)
+    prior_slope = cfg.prior_slope if cfg.prior_slope is not None else (measured or 1.0)
+    prepared = prepared.with_prior_slope(prior_slope)
     pl.seed_everything(cfg.seed, workers=True, verbose=False)
     system = AdaptSystem(cfg, nets["depth"].train(), nets["pose"].train())
     loss_before = mean_loss(system, prepared)
@@ -343,6 +353,10 @@ def adapt(
         "with_stereo_depth": stereo_photos,
         "mean_stereo_coverage": sum(i["stereo_coverage"] for i in prepared.info)
         / max(len(prepared), 1),
+        # the folder's depth range (depth_range.folder_slope; None: too few photos with
+        # stereo) and the slope the prior term kept (cfg.prior_slope, else that, else 1)
+        "folder_slope": measured,
+        "prior_slope": prior_slope,
         "skipped": [{"photo": n, "reason": r} for n, r in prepared.skipped],
         "steps": int(trainer.global_step),
         "stopped_by": "max_steps" if trainer.global_step >= cfg.max_steps else "max_minutes",

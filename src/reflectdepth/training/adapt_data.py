@@ -11,14 +11,21 @@ size ``(W, H)``:
 
 * ``image``  uint8 ``(N, 3, H, W)`` and ``K`` float32 ``(N, 3, 3)`` (rescaled with the image);
 * ``mask``   uint8 ``(N, 1, H, W)`` the water, from the model's own segmentation;
-* ``prior``  float32 ``(N, 1, H, W)`` the initial depth network's depth (camera heights): the
-  prior whose shape adaptation keeps;
+* ``prior``  float32 ``(N, 1, H, W)`` the initial depth network's depth (camera heights),
+  corrected towards the stereo depth where it matched (``fuse="stereo"``,
+  :func:`~reflectdepth.mirror_stereo.stereo_correction`): the prior whose shape adaptation
+  keeps;
 * ``stereo`` float32 ``(N, 1, H, W)`` the reflection's stereo depth of the dry pixels
   (:mod:`reflectdepth.mirror_stereo`, at the photo's resolution through the photo's
   reflection plane, at unit distance: camera heights; 0 = no trusted match). Photos whose
   reflection gives no plane (fewer than 4 agreeing SIFT matches) get no stereo depth: a
   wrong plane gives confidently wrong matches;
-* ``normal`` float32 ``(N, 3)`` the plane normal used.
+* ``normal`` float32 ``(N, 3)`` the plane normal used;
+
+and per photo (``info``) the slope of the stereo depth against the network's in log depth
+(:func:`reflectdepth.depth_range.stereo_log_slope`, on the photo's matched dry pixels
+before the correction; ``None`` without enough of them): what the folder's depth range is
+measured from.
 
 Photos that cannot teach anything are skipped with their reason (unreadable, smaller than
 the network, no water found); nothing else is lost.
@@ -65,7 +72,8 @@ class PreparedPhotos:
         tensors: name → tensor, first dimension = photo.
         names: the photos' file names, in tensor order.
         skipped: ``(file name, reason)`` of each photo left out.
-        info: per used photo ``{"plane_source", "stereo_coverage", "k_source"}``.
+        info: per used photo ``{"plane_source", "stereo_coverage", "stereo_slope",
+            "stereo_slope_pixels", "k_source"}``.
     """
 
     tensors: dict[str, torch.Tensor]
@@ -85,6 +93,21 @@ class PreparedPhotos:
             save_file({k: v.contiguous() for k, v in self.tensors.items()}, str(tmp))
         meta = {"names": self.names, "skipped": self.skipped, "info": self.info}
         io.write_json(path.with_suffix(".json"), meta)
+
+    def with_prior_slope(self, slope: float) -> PreparedPhotos:
+        """A copy whose ``prior`` has its log depth scaled by ``slope`` about each photo's
+        median over its dry pixels (:func:`reflectdepth.depth_range.with_log_slope`); the
+        same object for ``slope == 1``."""
+        from reflectdepth.depth_range import with_log_slope
+
+        if slope == 1.0 or len(self) == 0:
+            return self
+        prior = self.tensors["prior"].numpy()
+        dry = self.tensors["mask"].numpy() == 0
+        pairs = zip(prior, dry, strict=True)
+        scaled = np.stack([with_log_slope(p, slope, where=m) for p, m in pairs])
+        tensors = {**self.tensors, "prior": torch.from_numpy(scaled)}
+        return PreparedPhotos(tensors, self.names, self.skipped, self.info)
 
     @classmethod
     def load(cls, path: Path) -> PreparedPhotos:
@@ -159,8 +182,10 @@ def prepare_photos(
     progress: bool = False,
     on_skip: Callable[[str, str], None] | None = None,
 ) -> PreparedPhotos:
-    """Run ``predictor`` (plane from the reflection) over ``photos``; module docstring."""
-    from reflectdepth.mirror_stereo import mirror_stereo_depth
+    """Run ``predictor`` (plane from the reflection, no stereo fusion: this corrects the
+    prior itself, with the stereo depth it keeps) over ``photos``; module docstring."""
+    from reflectdepth.depth_range import stereo_log_slope
+    from reflectdepth.mirror_stereo import mirror_stereo_depth, stereo_correction
 
     net_w, net_h = network_size
     rows: dict[str, list[np.ndarray]] = {k: [] for k in TENSOR_KEYS}
@@ -197,23 +222,32 @@ def prepare_photos(
         size = (net_w, net_h)
         mask_n = _resize(pred.mask.astype(np.uint8), size, cv2.INTER_NEAREST)
         stereo_n = np.zeros((net_h, net_w), np.float32)
-        coverage = 0.0
+        coverage, slope, slope_pixels = 0.0, None, 0
+        prior = pred.network_depth / max(pred.scale, 1e-12)  # model units (camera heights)
         if stereo and pred.plane_source == "reflection":
             found = mirror_stereo_depth(image, pred.mask, K, pred.normal, **(stereo_options or {}))
             stereo_n = stereo_to_network(found.depth, size) * (mask_n == 0)
             coverage = found.coverage
+            slope, slope_pixels = stereo_log_slope(prior, found.depth, ~pred.mask)
+            distance = pred.distance / max(pred.scale, 1e-12)  # the plane in model units
+            prior = stereo_correction(prior, found.depth * distance)
         K_t = torch.as_tensor(np.asarray(K, np.float64))[None]
         K_n = geometry.scale_intrinsics(K_t, net_w / width, net_h / height)[0].numpy()
         rows["image"].append(_image_to_network(image, size))
         rows["K"].append(K_n.astype(np.float32))
         rows["mask"].append(mask_n[None])
-        prior = pred.network_depth / max(pred.scale, 1e-12)  # model units (camera heights)
         rows["prior"].append(_resize(prior.astype(np.float32), size, cv2.INTER_AREA)[None])
         rows["stereo"].append(stereo_n[None])
         rows["normal"].append(np.asarray(pred.normal, np.float32))
         names.append(photo.path.name)
         info.append(
-            {"plane_source": pred.plane_source, "stereo_coverage": coverage, "k_source": k_source}
+            {
+                "plane_source": pred.plane_source,
+                "stereo_coverage": coverage,
+                "stereo_slope": slope,
+                "stereo_slope_pixels": slope_pixels,
+                "k_source": k_source,
+            }
         )
     tensors = {k: torch.from_numpy(np.stack(v)) if v else torch.zeros(0) for k, v in rows.items()}
     return PreparedPhotos(tensors, names, skipped, info)

@@ -315,6 +315,10 @@ class AdaptConfig(CommonConfig):
     stereo_max_depth: float = 50.0  # camera heights; farther matches are dropped
     stereo_mode: str | None = None  # SGBM mode (mirror_stereo.SGBM_MODES); None = SGBM_MODE
     prior_weight: float = 1.0  # keep the initial model's shape (scale-free log L1)
+    # the depth range the prior term keeps: its log depth scaled about its median by this
+    # slope; None = the photos' own (the median of each photo's stereo depth slope against
+    # the prior's: reflectdepth.depth_range, findings §16), 1 = the prior's range
+    prior_slope: float | None = None
     # the pose net learns each photo's reflection normal (where it has one), so that its
     # normal, the fallback where the reflection finds no plane, fits the user's photos;
     # 0 = keep the initial pose net
@@ -353,6 +357,8 @@ class AdaptConfig(CommonConfig):
                 raise UserError(f"config {key}={getattr(self, key)}: must be >= 0")
         if not self.max_minutes > 0:
             raise UserError(f"config max_minutes={self.max_minutes}: must be > 0")
+        if self.prior_slope is not None and not self.prior_slope > 0:
+            raise UserError(f"config prior_slope={self.prior_slope}: must be > 0 (or null)")
         if self.plane_lr is not None and not self.plane_lr > 0:
             raise UserError(f"config plane_lr={self.plane_lr}: must be > 0 (or null = lr)")
         if not 0.0 <= self.min_water_fraction < 1.0:

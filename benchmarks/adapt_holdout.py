@@ -1,0 +1,110 @@
+"""Adaptation settings judged on photos the adaptation did not see, without labels.
+
+Takes the prepared photos of an ``adapt`` run over a whole folder (``RUN/prepared.safetensors``:
+each photo at network size with its mask, prior and reflection stereo depth), holds out every
+``--every``-th photo, adapts on the others once per variant (``key=value`` AdaptConfig
+overrides; the same photos, steps and seed for each) and scores each adapted depth network on
+the held-out photos' own stereo depth — the reflection's measurement, no label:
+
+* ``stereo AbsRel``: the network's depth against the stereo depth on its matched dry cells,
+  median-scaled per photo (the mean over the held-out photos with stereo);
+* ``slope``: the folder slope of the stereo depth against the network's
+  (:func:`reflectdepth.depth_range.folder_slope`; 1 = the network spreads its depths as the
+  reflection does).
+
+    .venv/bin/python benchmarks/adapt_holdout.py --reference runs/adapt \\
+        --photos ../shared/foreign/pool --steps 500 \\
+        --variants "prior_slope=1" "prior_slope=null" -- plane_weight=0
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _report import machine  # noqa: E402
+
+from reflectdepth.depth_range import folder_slope, stereo_log_slope  # noqa: E402
+from reflectdepth.predictor import default_weights_path  # noqa: E402
+from reflectdepth.training.adapt import PREPARED_NAME, adapt  # noqa: E402
+from reflectdepth.training.adapt_data import PreparedPhotos  # noqa: E402
+from reflectdepth.training.config import load_config  # noqa: E402
+from reflectdepth.training.export import load_networks  # noqa: E402
+
+
+def subset(prepared: PreparedPhotos, keep: list[int]) -> PreparedPhotos:
+    tensors = {k: v[keep] for k, v in prepared.tensors.items()}
+    return PreparedPhotos(
+        tensors, [prepared.names[i] for i in keep], [], [prepared.info[i] for i in keep]
+    )
+
+
+@torch.no_grad()
+def score(weights: Path, held: PreparedPhotos) -> tuple[float, float | None, int]:
+    """(mean stereo AbsRel, folder slope, photos scored) of the bundle's depth network."""
+    nets, _ = load_networks(weights)
+    net = nets["depth"].eval()
+    errors, slopes = [], []
+    for i in range(len(held)):
+        stereo = held.tensors["stereo"][i, 0].numpy()
+        mask = held.tensors["mask"][i : i + 1].float()
+        dry = mask[0, 0].numpy() < 0.5
+        valid = (stereo > 0) & dry
+        if valid.sum() < 20:
+            continue
+        image = held.tensors["image"][i : i + 1].float() / 255.0
+        depth = net(image, mask).depth[0, 0].float().numpy()
+        d, s = depth[valid], stereo[valid]
+        d = d * np.median(s) / np.median(d)
+        errors.append(float(np.mean(np.abs(d - s) / s)))
+        slopes.append(stereo_log_slope(depth, stereo, dry)[0])
+    return float(np.mean(errors)), folder_slope(slopes), len(errors)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--reference", required=True, help="an adapt run over all the photos")
+    parser.add_argument("--photos", required=True, help="the folder it adapted on")
+    parser.add_argument("--every", type=int, default=5, help="hold out every N-th photo")
+    parser.add_argument("--steps", type=int, default=500)
+    parser.add_argument("--variants", nargs="+", required=True, help='e.g. "prior_slope=1"')
+    parser.add_argument("common", nargs="*", help="overrides for every variant (after --)")
+    args = parser.parse_args()
+    reference = Path(args.reference)
+    prepared = PreparedPhotos.load(reference / PREPARED_NAME)
+    held_idx = list(range(0, len(prepared), args.every))
+    train_idx = [i for i in range(len(prepared)) if i not in set(held_idx)]
+    held = subset(prepared, held_idx)
+    print(f"{len(train_idx)} photos adapted on, {len(held_idx)} held out, {args.steps} steps; "
+          f"{machine()}")  # fmt: skip
+    print("| variant | held-out stereo AbsRel | held-out folder slope | photos scored |")
+    print("|---|---|---|---|")
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = load_config("adapt", reference / "config.yaml")
+        initial = Path(cfg.init_weights) if cfg.init_weights else default_weights_path()
+        err, slope, n = score(initial, held)
+        print(f"| the initial model | {err:.4f} | {slope:.3f} | {n} |")
+        for variant in args.variants:
+            run = Path(tmp) / f"run{args.variants.index(variant)}"
+            run.mkdir()
+            subset(prepared, train_idx).save(run / PREPARED_NAME)
+            adapt(
+                args.photos, run, progress=False,
+                overrides=[f"max_steps={args.steps}", "max_minutes=600", *args.common,
+                           *variant.split()],
+            )  # fmt: skip
+            err, slope, n = score(run / "model.safetensors", held)
+            print(f"| `{variant}` | {err:.4f} | {slope:.3f} | {n} |", flush=True)
+            shutil.rmtree(run)
+
+
+if __name__ == "__main__":
+    main()
