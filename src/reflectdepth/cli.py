@@ -125,8 +125,9 @@ def _add_model_args(p: argparse.ArgumentParser, precision: str = "fp32") -> None
     p.add_argument(
         "--depth-slope", type=float, default=None, metavar="B",
         help="the dry depth's range: the network's log depth scaled by B about its median "
-        "(B < 1 brings near and far closer together); adapt measures B on your photos' "
-        "reflections and its bundles carry it; default: the model's (the shipped model: 1)",
+        "(B < 1 brings near and far closer together; adapt measures B on your photos' "
+        "reflections, folder_slope in its summary.json, and trains with it); default: the "
+        "model's (the shipped model: 1)",
     )  # fmt: skip
 
 

@@ -123,7 +123,8 @@ class Predictor:
         depth_slope: the dry depth's range: the network's log depth scaled by this factor
             about its median over the dry pixels, before the level
             (:func:`~reflectdepth.depth_range.with_log_slope`); 1 (the default) leaves it.
-            An ``adapt`` bundle carries its photos' own slope.
+            A bundle's ``"predict"`` entry may give one (``adapt`` trains its photos' range
+            into the network instead: its bundles keep 1).
 
     The defaults of precision, channels-last and compile are the measured winners of
     ``reflectdepth bench`` on CPU (BENCHMARKS.md, "Performance" sections).

@@ -19,7 +19,7 @@ default or ``--init``) is the prior; each photo's reflection adapts it:
    The prior's log depth is first scaled about its median by the folder's slope
    (``prior_slope``; by default the median over the photos of the stereo depth's slope
    against the prior's, :mod:`reflectdepth.depth_range`): the prior keeps its shape, the
-   reflection sets its depth range;
+   reflection sets its depth range.
    With ``plane_weight > 0`` the pose net learns, beside it, each photo's reflection normal
    (``+ w_n · |n_pose − n_reflection|`` on the photos that have one): where the reflection
    finds no plane, the pose net's normal is what ``predict`` falls back to;

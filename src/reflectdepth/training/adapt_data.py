@@ -187,6 +187,8 @@ def prepare_photos(
     from reflectdepth.depth_range import stereo_log_slope
     from reflectdepth.mirror_stereo import mirror_stereo_depth, stereo_correction
 
+    if predictor.fuse != "none":
+        raise ValueError("prepare_photos fuses the prior itself: pass a predictor with fuse='none'")
     net_w, net_h = network_size
     rows: dict[str, list[np.ndarray]] = {k: [] for k in TENSOR_KEYS}
     names: list[str] = []
