@@ -8,6 +8,10 @@ the held-out photos' own stereo depth — the reflection's measurement, no label
 
 * ``stereo AbsRel``: the network's depth against the stereo depth on its matched dry cells,
   median-scaled per photo (the mean over the held-out photos with stereo);
+* ``level AbsRel``: the same, but each half of the photo (left, right) takes its level from
+  the other half's stereo depth (the median ratio) and is not median-scaled: whether the
+  depth's level carries across the photo (the water, at the plane's depth, is scored with
+  the entire image's one scale, so it needs the dry level right away from the matches too);
 * ``slope``: the folder slope of the stereo depth against the network's
   (:func:`reflectdepth.depth_range.folder_slope`; 1 = the network spreads its depths as the
   reflection does).
@@ -47,12 +51,27 @@ def subset(prepared: PreparedPhotos, keep: list[int]) -> PreparedPhotos:
     )
 
 
+def half_level_errors(depth: np.ndarray, stereo: np.ndarray, valid: np.ndarray) -> list[float]:
+    """AbsRel on each half (left, right) of ``valid`` stereo cells, the depth given the level
+    (median stereo/depth ratio) of the other half; halves with under 20 cells are left out."""
+    left = np.zeros_like(valid)
+    left[:, : valid.shape[1] // 2] = True
+    errors = []
+    for fit in (left, ~left):
+        a, b = valid & fit, valid & ~fit
+        if a.sum() >= 20 and b.sum() >= 20:
+            level = np.median(stereo[a] / depth[a])
+            errors.append(float(np.mean(np.abs(depth[b] * level - stereo[b]) / stereo[b])))
+    return errors
+
+
 @torch.no_grad()
-def score(weights: Path, held: PreparedPhotos) -> tuple[float, float | None, int]:
-    """(mean stereo AbsRel, folder slope, photos scored) of the bundle's depth network."""
+def score(weights: Path, held: PreparedPhotos) -> tuple[float, float, float | None, int]:
+    """(mean stereo AbsRel, mean half-photo level AbsRel, folder slope, photos scored) of the
+    bundle's depth network."""
     nets, _ = load_networks(weights)
     net = nets["depth"].eval()
-    errors, slopes = [], []
+    errors, levels, slopes = [], [], []
     for i in range(len(held)):
         stereo = held.tensors["stereo"][i, 0].numpy()
         mask = held.tensors["mask"][i : i + 1].float()
@@ -65,8 +84,9 @@ def score(weights: Path, held: PreparedPhotos) -> tuple[float, float | None, int
         d, s = depth[valid], stereo[valid]
         d = d * np.median(s) / np.median(d)
         errors.append(float(np.mean(np.abs(d - s) / s)))
+        levels += half_level_errors(depth, stereo, valid)
         slopes.append(stereo_log_slope(depth, stereo, dry)[0])
-    return float(np.mean(errors)), folder_slope(slopes), len(errors)
+    return float(np.mean(errors)), float(np.mean(levels)), folder_slope(slopes), len(errors)
 
 
 def main() -> None:
@@ -85,13 +105,13 @@ def main() -> None:
     held = subset(prepared, held_idx)
     print(f"{len(train_idx)} photos adapted on, {len(held_idx)} held out, {args.steps} steps; "
           f"{machine()}")  # fmt: skip
-    print("| variant | held-out stereo AbsRel | held-out folder slope | photos scored |")
-    print("|---|---|---|---|")
+    print("| variant | held-out stereo AbsRel | level AbsRel (halves) | folder slope | photos |")
+    print("|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         cfg = load_config("adapt", reference / "config.yaml")
         initial = Path(cfg.init_weights) if cfg.init_weights else default_weights_path()
-        err, slope, n = score(initial, held)
-        print(f"| the initial model | {err:.4f} | {slope:.3f} | {n} |")
+        err, level, slope, n = score(initial, held)
+        print(f"| the initial model | {err:.4f} | {level:.4f} | {slope:.3f} | {n} |")
         for variant in args.variants:
             run = Path(tmp) / f"run{args.variants.index(variant)}"
             run.mkdir()
@@ -101,8 +121,8 @@ def main() -> None:
                 overrides=[f"max_steps={args.steps}", "max_minutes=600", *args.common,
                            *variant.split()],
             )  # fmt: skip
-            err, slope, n = score(run / "model.safetensors", held)
-            print(f"| `{variant}` | {err:.4f} | {slope:.3f} | {n} |", flush=True)
+            err, level, slope, n = score(run / "model.safetensors", held)
+            print(f"| `{variant}` | {err:.4f} | {level:.4f} | {slope:.3f} | {n} |", flush=True)
             shutil.rmtree(run)
 
 
