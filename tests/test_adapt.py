@@ -109,6 +109,7 @@ def test_adapt_end_to_end_on_plain_jpegs_with_exif_focal(photo_folder, tmp_path,
     out = capsys.readouterr()
     assert rc == 0, out.err
     assert "adapted on 3 of 3 photos" in out.out
+    assert "depth range: the photos' slope too few photos with stereo" in out.out
     summary = json.loads((run / "summary.json").read_text())
     assert summary["used"] == 3 and summary["steps"] == 3 and summary["skipped"] == []
     prepared = PreparedPhotos.load(run / "prepared.safetensors")
