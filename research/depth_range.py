@@ -55,10 +55,15 @@ class Captured:
         return predictor.predict(image, K=K)
 
 
-def dry_abs_rel(pred: np.ndarray, gt: np.ndarray) -> float:
-    """evaluate's per-image AbsRel: median scaling, then clipped to [1e-3, 120]."""
-    pred = np.clip(pred * np.median(gt) / np.median(pred), 1e-3, 120.0)
-    return float(np.mean(np.abs(pred - gt) / gt))
+def dry_abs_rel(pred: np.ndarray, gt: np.ndarray, dry: np.ndarray) -> float:
+    """evaluate's per-image AbsRel of ``pred`` (H, W) on the ``dry`` pixels
+    (:func:`reflectdepth.metrics.depth_metrics_per_image`: median scaling, clip, 120 m)."""
+    import torch
+
+    from reflectdepth.metrics import depth_metrics_per_image
+
+    pred_t, gt_t, dry_t = (torch.from_numpy(np.asarray(a))[None] for a in (pred, gt, dry))
+    return float(depth_metrics_per_image(pred_t, gt_t, dry_t)["abs_rel"][0])
 
 
 def measure(folder: str, weights: str | None) -> None:
@@ -148,19 +153,17 @@ def score(data: str, split: str | None, weights: str | None, slope: float | None
 
         pred_dry = ~out.mask & (depth > 0)
         b_gt = stereo_log_slope(depth, np.where(dry, gt, 0.0), pred_dry)[0]
-        found = {"shipped": out.depth, "b_gt": None, "b_stereo": None}
-        for f in FRACTIONS:
-            found[f"photo x {f}"] = completed(with_log_slope(depth, 1 + f * (b - 1), pred_dry))
-        found["folder"] = completed(with_log_slope(depth, folder, pred_dry))
+        slopes = {"photo x " + str(f): 1 + f * (b - 1) for f in FRACTIONS}
+        slopes["folder"] = folder
         if b_gt is not None:
-            found["oracle"] = completed(with_log_slope(depth, b_gt, pred_dry))
-        for name, value in found.items():
-            if name in ("b_gt", "b_stereo"):
-                v = b_gt if name == "b_gt" else b
-                if v is not None:
-                    rows.setdefault(name, []).append(v)
-                continue
-            rows.setdefault(name, []).append(dry_abs_rel(value[dry], gt[dry]))
+            slopes["oracle"] = b_gt
+        rows.setdefault("shipped", []).append(dry_abs_rel(out.depth, gt, dry))
+        if b_gt is not None:
+            rows.setdefault("b_gt", []).append(b_gt)
+        rows.setdefault("b_stereo", []).append(b)
+        for name, value in slopes.items():
+            scaled = completed(with_log_slope(depth, value, pred_dry))
+            rows.setdefault(name, []).append(dry_abs_rel(scaled, gt, dry))
     n = len(rows.get("shipped", []))
     print(f"{data}: {len(photos)} photos, {n} with a stereo slope; folder slope {folder:.3f}"
           f" ({'given' if slope is not None else 'this set'})")  # fmt: skip

@@ -75,9 +75,9 @@ def with_log_slope(depth: np.ndarray, slope: float, where: np.ndarray | None = N
     chosen = positive if where is None else positive & np.asarray(where, bool)
     if not chosen.any():
         return depth.copy()
-    log_m = float(np.median(np.log(depth[chosen].astype(np.float64))))
-    out = depth.copy()
     log_d = np.log(depth[positive].astype(np.float64))
+    log_m = float(np.median(log_d[chosen[positive]]))
+    out = depth.copy()
     out[positive] = np.exp(log_m + slope * (log_d - log_m)).astype(np.float32)
     return out
 
