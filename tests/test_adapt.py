@@ -110,6 +110,7 @@ def test_adapt_end_to_end_on_plain_jpegs_with_exif_focal(photo_folder, tmp_path,
     assert rc == 0, out.err
     assert "adapted on 3 of 3 photos" in out.out
     assert "depth range: the photos' slope too few photos with stereo" in out.out
+    assert "segmentation BatchNorm: statistics of 3 photos" in out.out
     summary = json.loads((run / "summary.json").read_text())
     assert summary["used"] == 3 and summary["steps"] == 3 and summary["skipped"] == []
     prepared = PreparedPhotos.load(run / "prepared.safetensors")
@@ -120,12 +121,18 @@ def test_adapt_end_to_end_on_plain_jpegs_with_exif_focal(photo_folder, tmp_path,
     K_exif = intrinsics_from_exif(photo_folder / "p0.jpg", 256, 128)
     np.testing.assert_allclose(prepared.tensors["K"][0].numpy(), K_exif, rtol=1e-6)
     # the bundle: adapted depth and pose (the photos' reflection normals), the initial
-    # segmentation; predicts with the reflection's plane by default
+    # segmentation with the photos' BatchNorm statistics; predicts with the reflection's
+    # plane by default
     assert any(i["plane_source"] == "reflection" for i in prepared.info)
+    assert summary["seg_batchnorm_photos"] == 3
     for prefix, changed in (("depth.", True), ("pose.", True), ("segmentation.", False)):
         before = _depth_params(SHIPPED, prefix)
         after = _depth_params(run / "model.safetensors", prefix)
         assert before and before.keys() == after.keys()
+        stats = {k for k in before if k.endswith(("running_mean", "running_var"))}
+        if prefix == "segmentation.":
+            assert stats and all(not torch.equal(before[k], after[k]) for k in stats)
+            before = {k: v for k, v in before.items() if k not in stats and "num_batches" not in k}
         moved = any(not torch.equal(before[k].float(), after[k].float()) for k in before)
         assert moved == changed, prefix
     predictor = Predictor.from_weights(run / "model.safetensors")
@@ -141,14 +148,17 @@ def test_plane_weight_0_keeps_the_initial_pose_net(photo_folder, tmp_path):
     run = tmp_path / "run"
     summary = adapt(
         photo_folder, run, progress=False,
-        overrides=["max_steps=2", "batch_size=2", "plane_weight=0", "prior_slope=0.5"],
+        overrides=["max_steps=2", "batch_size=2", "plane_weight=0", "prior_slope=0.5",
+                   "seg_batchnorm=false"],
     )  # fmt: skip
     assert summary["prior_slope"] == 0.5  # a given slope overrides the folder's
-    before, after = (
-        _depth_params(SHIPPED, "pose."),
-        _depth_params(run / "model.safetensors", "pose."),
-    )
-    assert all(torch.equal(before[k].float(), after[k].float()) for k in before)
+    assert summary["seg_batchnorm_photos"] is None
+    for prefix in ("pose.", "segmentation."):  # both kept bit for bit, statistics included
+        before, after = (
+            _depth_params(SHIPPED, prefix),
+            _depth_params(run / "model.safetensors", prefix),
+        )
+        assert before and all(torch.equal(before[k].float(), after[k].float()) for k in before)
 
 
 def test_a_left_right_flip_mirrors_the_reflection_normal_as_the_dataset_does():

@@ -486,13 +486,15 @@ def _run_adapt(args: argparse.Namespace) -> int:
     before, after = summary["loss_before"], summary["loss_after"]
     measured = summary.get("folder_slope")
     photos_range = "too few photos with stereo" if measured is None else f"{measured:.3f}"
+    seg_photos = summary.get("seg_batchnorm_photos")
+    seg = "initial statistics" if not seg_photos else f"statistics of {seg_photos} photos"
     print(
         f"adapted on {summary['used']} of {summary['photos']} photos "
         f"({summary['with_stereo_depth']} with reflection stereo depth, "
         f"{len(summary['skipped'])} skipped), {summary['steps']} steps "
         f"(stopped by {summary['stopped_by']}), {summary['minutes']:.1f} min\n"
         f"depth range: the photos' slope {photos_range}, the prior's kept with slope "
-        f"{summary['prior_slope']:.3f}\n"
+        f"{summary['prior_slope']:.3f}; segmentation BatchNorm: {seg}\n"
         f"loss {before['loss']:.4f} -> {after['loss']:.4f} (stereo {before['stereo']:.4f} -> "
         f"{after['stereo']:.4f}, prior {before['prior']:.4f} -> {after['prior']:.4f})\n"
         f"model for predict/evaluate: {Path(args.out) / 'model.safetensors'}"

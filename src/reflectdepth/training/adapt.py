@@ -24,8 +24,10 @@ default or ``--init``) is the prior; each photo's reflection adapts it:
    (``+ w_n · |n_pose − n_reflection|`` on the photos that have one): where the reflection
    finds no plane, the pose net's normal is what ``predict`` falls back to;
 3. the result is one bundle ``RUN/model.safetensors`` + ``model.json``: the adapted depth
-   (and pose) network with the initial segmentation network, predicting by default with the
-   plane from the reflection.
+   (and pose) network with the initial segmentation network — its BatchNorm statistics
+   re-estimated on the photos before step 1 (``seg_batchnorm``,
+   :mod:`reflectdepth.training.adapt_batchnorm`) — predicting by default with the plane from the
+   reflection.
 
 The run folder::
 
@@ -54,6 +56,7 @@ from reflectdepth import io
 from reflectdepth.data.augment import photometric_augment
 from reflectdepth.depth_range import folder_slope
 from reflectdepth.errors import UserError
+from reflectdepth.training.adapt_batchnorm import folder_batches, recalibrate_batchnorm
 from reflectdepth.training.adapt_data import PreparedPhotos, find_photos, prepare_photos
 from reflectdepth.training.adapt_objective import adaptation_terms, plane_term
 from reflectdepth.training.config import (
@@ -279,6 +282,12 @@ def adapt(
     photos = find_photos(photos_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     write_config(cfg, out_dir / "config.yaml")
+    seg_photos = None
+    if cfg.seg_batchnorm:  # before preparing: the masks come from the recalibrated net
+        seg_photos = recalibrate_batchnorm(
+            nets["segmentation"],
+            folder_batches([str(p.path) for p in photos], network_size, progress=progress),
+        )
     prepared_path = out_dir / PREPARED_NAME
     if prepared_path.is_file() and prepared_path.with_suffix(".json").is_file():
         prepared = PreparedPhotos.load(prepared_path)
@@ -287,8 +296,9 @@ def adapt(
                 on_skip(name, reason)
     else:
         predictor = Predictor.from_weights(
-            init_path, plane="reflection", level="network", fuse="none"
+            init_path, plane="reflection", level="network", fuse="none", runtime="torch"
         )
+        predictor.seg_net.load_state_dict(nets["segmentation"].state_dict())  # seg_batchnorm
         prepared = prepare_photos(
             photos, predictor, network_size, fov=fov, intrinsics=intrinsics,
             stereo=cfg.stereo,
@@ -357,6 +367,8 @@ def adapt(
         # stereo) and the slope the prior term kept (cfg.prior_slope, else that, else 1)
         "folder_slope": measured,
         "prior_slope": prior_slope,
+        # photos whose statistics the segmentation net took (seg_batchnorm; None: off)
+        "seg_batchnorm_photos": seg_photos,
         "skipped": [{"photo": n, "reason": r} for n, r in prepared.skipped],
         "steps": int(trainer.global_step),
         "stopped_by": "max_steps" if trainer.global_step >= cfg.max_steps else "max_minutes",

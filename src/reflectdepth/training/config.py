@@ -324,6 +324,10 @@ class AdaptConfig(CommonConfig):
     # 0 = keep the initial pose net
     plane_weight: float = 1.0
     plane_lr: float | None = None  # the pose net's learning rate (None = lr)
+    # re-estimate the segmentation net's BatchNorm statistics on the photos before they are
+    # prepared (AdaBN, reflectdepth.training.adapt_batchnorm): the masks adapt learns from and the
+    # bundle's segmentation use them; false = the initial segmentation net unchanged
+    seg_batchnorm: bool = True
     smoothness: float = 1e-3
     min_water_fraction: float = 0.01  # photos with less predicted water are skipped
     max_minutes: float = 25.0  # wall-clock budget of the whole command (prepare + train)
