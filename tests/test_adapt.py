@@ -13,8 +13,10 @@ from reflectdepth.errors import UserError
 from reflectdepth.mirror_stereo import mirror_stereo_depth, rectifying_rotation, stereo_correction
 from reflectdepth.pipeline import Predictor, default_weights_path, intrinsics_from_exif
 from reflectdepth.training.adapt import adapt
-from reflectdepth.training.adapt_data import PreparedPhotos
+from reflectdepth.training.adapt_batchnorm import folder_batches, recalibrate_batchnorm
+from reflectdepth.training.adapt_data import PreparedPhotos, find_photos
 from reflectdepth.training.adapt_objective import median_log_l1
+from reflectdepth.training.export import load_networks
 
 SHIPPED = default_weights_path()
 
@@ -241,6 +243,14 @@ def test_adapt_resumes_an_interrupted_run_at_the_same_step(photo_folder, tmp_pat
         col = lines[0].split(",").index("step")
         steps.append([int(line.split(",")[col]) for line in lines[1:]])
     assert len(steps) == 2 and min(steps[1]) >= 3  # the second start logs steps 3.. only
+    # the resumed run's segmentation statistics are recomputed, equal to one pass's
+    nets, config = load_networks(tiny_model)
+    paths = [str(p.path) for p in find_photos(photo_folder)]
+    size = tuple(config["input_size"])
+    assert recalibrate_batchnorm(nets["segmentation"], folder_batches(paths, size)) == 3
+    after = _depth_params(run / "model.safetensors", "segmentation.")
+    for k, v in nets["segmentation"].state_dict().items():
+        assert torch.equal(after["segmentation." + k].to(v.dtype), v), k
 
 
 def test_adapt_bad_input_is_clear_and_skips_only_what_it_must(photo_folder, tmp_path, capsys):
@@ -295,7 +305,6 @@ def test_adapt_rejects_bad_options_before_any_work(photo_folder, tmp_path, capsy
 def test_refine_depth_net_lowers_the_objective_on_one_photo_and_leaves_the_original(tiny_model):
     from reflectdepth.training.adapt_objective import adaptation_terms, refine_depth_net
     from reflectdepth.training.config import load_config
-    from reflectdepth.training.export import load_networks
 
     net = load_networks(tiny_model)[0]["depth"]
     scene = render_scene(4, 128, 64, ripple=0.0)
