@@ -11,6 +11,14 @@ protocol, the folder's statistics in the net):
 
 Prints per perturbation the segmentation precision / recall / F1 and the entire, dry and
 water AbsRel with the shipped statistics and with the folder's; ``--json`` writes them.
+
+``--subsets 2 4 8 16 32`` asks instead how many photos the statistics need: taken from 3
+random subsets of each size of the folder (seed 0; the whole folder once), the segmentation
+net alone scored on the unperturbed ``--data`` (precision / recall / F1 of its water at the
+photo's resolution, as ``evaluate`` scores them):
+
+    python benchmarks/adapt_batchnorm.py --folder /tmp/pl_v2b --data /tmp/sel_v2 --split all \
+        --subsets 2 4 8 16 32
 """
 
 from __future__ import annotations
@@ -38,6 +46,56 @@ def _scores(result: dict) -> dict[str, float]:
     }
 
 
+def seg_scores(net, images, gt, size) -> tuple[float, float, float]:
+    """Precision, recall and F1 (%) of ``net``'s water (``prob >= 0.5`` after bilinear
+    up-sampling, as the Predictor does) on ``images`` (N, 3, H, W) against ``gt`` (N, 1, H, W)
+    bool, the network run at ``size`` (W, H)."""
+    import torch
+    import torch.nn.functional as F
+
+    x = F.interpolate(images, size=size[::-1], mode="bilinear", align_corners=False,
+                      antialias=True).clamp(0, 1)  # fmt: skip
+    with torch.no_grad():
+        prob = torch.cat([net(x[i : i + 16]).prob for i in range(0, len(x), 16)])
+    water = F.interpolate(prob, size=gt.shape[-2:], mode="bilinear", align_corners=False) >= 0.5
+    tp, fp = int((water & gt).sum()), int((water & ~gt).sum())
+    fn = int((~water & gt).sum())
+    p, r = tp / max(tp + fp, 1), tp / max(tp + fn, 1)
+    return 100 * p, 100 * r, 200 * p * r / max(p + r, 1e-12)
+
+
+def subsets(args, paths: list[str]) -> None:
+    """The ``--subsets`` mode of the module docstring."""
+    import copy
+
+    import torch
+
+    from reflectdepth.data.dataset import WaterSceneDataset
+    from reflectdepth.predictor import Predictor
+    from reflectdepth.training.adapt_batchnorm import folder_batches, recalibrate_batchnorm
+
+    predictor = Predictor.from_weights(args.weights, runtime="torch")
+    net, size = predictor.seg_net, predictor.network_size or (256, 128)
+    initial = copy.deepcopy(net.state_dict())
+    data = WaterSceneDataset(args.data, split=None if args.split == "all" else args.split)
+    images = torch.stack([data[i]["image"] for i in range(len(data))])
+    gt = torch.stack([data[i]["mask"] for i in range(len(data))]) > 0.5
+    p, r, f = seg_scores(net, images, gt, size)
+    print(f"| photos | seg P % | seg R % | seg F1 %, mean (min) |\n|---|---|---|---|\n"
+          f"| none (the shipped statistics) | {p:.2f} | {r:.2f} | {f:.2f} |")  # fmt: skip
+    rng = np.random.default_rng(0)
+    for n in [*args.subsets, len(paths)]:
+        scores = []
+        for _ in range(3 if n < len(paths) else 1):
+            net.load_state_dict(initial)
+            chosen = [paths[i] for i in sorted(rng.choice(len(paths), n, replace=False))]
+            recalibrate_batchnorm(net, folder_batches(chosen, size))
+            scores.append(seg_scores(net, images, gt, size))
+        s = np.array(scores)
+        print(f"| {n} | {s[:, 0].mean():.2f} | {s[:, 1].mean():.2f} | "
+              f"{s[:, 2].mean():.2f} ({s[:, 2].min():.2f}) |", flush=True)  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--folder", required=True, help="unlabeled photos (a folder or rgb/ of a set)")
@@ -45,6 +103,7 @@ def main() -> None:
     ap.add_argument("--split", default="test", help="split of --data ('all' = every scene)")
     ap.add_argument("--weights", action="append", help="model (default: the shipped one)")
     ap.add_argument("--perturbations", nargs="*", help="names from robustness.py (default all)")
+    ap.add_argument("--subsets", type=int, nargs="*", help="photos per subset (module doc)")
     ap.add_argument("--json")
     args = ap.parse_args()
     from robustness import PERTURBATIONS, PerturbedPredictor, _tensor, _uint8
@@ -56,6 +115,9 @@ def main() -> None:
 
     split = None if args.split == "all" else args.split
     paths = [str(p.path) for p in find_photos(args.folder)]
+    if args.subsets:
+        subsets(args, paths)
+        return
     names = args.perturbations or list(PERTURBATIONS)
     print(f"statistics from {args.folder} ({len(paths)} photos), scored on {args.data}:"
           f"{args.split}, weights {args.weights or 'shipped'}")  # fmt: skip

@@ -106,7 +106,7 @@ def test_adapt_end_to_end_on_plain_jpegs_with_exif_focal(photo_folder, tmp_path,
     run = tmp_path / "run"
     rc = cli.main(
         ["adapt", str(photo_folder), "--out", str(run), "--steps", "3", "--no-progress",
-         "batch_size=2"]
+         "batch_size=2", "seg_batchnorm_min_photos=3"]
     )  # fmt: skip
     out = capsys.readouterr()
     assert rc == 0, out.err
@@ -155,6 +155,12 @@ def test_plane_weight_0_keeps_the_initial_pose_net(photo_folder, tmp_path):
     )  # fmt: skip
     assert summary["prior_slope"] == 0.5  # a given slope overrides the folder's
     assert summary["seg_batchnorm_photos"] is None
+    # on by default, but three photos are fewer than the 16 whose statistics adapt trusts
+    quick = adapt(photo_folder, tmp_path / "quick", progress=False, overrides=["max_steps=1"])
+    assert quick["seg_batchnorm_photos"] == 0
+    before = _depth_params(SHIPPED, "segmentation.")
+    after = _depth_params(tmp_path / "quick" / "model.safetensors", "segmentation.")
+    assert all(torch.equal(before[k].float(), after[k].float()) for k in before)
     for prefix in ("pose.", "segmentation."):  # both kept bit for bit, statistics included
         before, after = (
             _depth_params(SHIPPED, prefix),
@@ -227,6 +233,7 @@ def test_adapt_resumes_an_interrupted_run_at_the_same_step(photo_folder, tmp_pat
         "checkpoint_every_n_steps=100",
         "min_water_fraction=0",
         "log_every_n_steps=1",
+        "seg_batchnorm_min_photos=2",
     ]
     with pytest.raises(KeyboardInterrupt):
         adapt(photo_folder, run, overrides=over, callbacks=[CtrlC()], **options)
@@ -294,6 +301,7 @@ def test_adapt_rejects_bad_options_before_any_work(photo_folder, tmp_path, capsy
         ["--max-minutes", "-1"],
         ["prior_weight=-1"],
         ["prior_slope=0"],
+        ["seg_batchnorm_min_photos=1"],
         ["bogus=1"],
     ):
         assert cli.main(["adapt", str(photo_folder), "--out", str(run), *extra]) == 1

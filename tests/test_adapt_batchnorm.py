@@ -52,11 +52,11 @@ def test_a_lone_last_image_joins_the_previous_batch():
     torch.testing.assert_close(net[1].running_var, merged[1].running_var)
 
 
-@pytest.mark.parametrize("sizes", [[], [1]])
-def test_fewer_than_two_images_leave_the_net_unchanged(sizes):
+@pytest.mark.parametrize("sizes, min_images", [([], 2), ([1], 2), ([3, 2], 6)])
+def test_too_few_images_leave_the_net_unchanged(sizes, min_images):
     net = _net()
     before = {k: v.clone() for k, v in net.state_dict().items()}
-    assert recalibrate_batchnorm(net, _batches(sizes)) == 0
+    assert recalibrate_batchnorm(net, _batches(sizes), min_images=min_images) == 0
     for k, v in net.state_dict().items():
         assert torch.equal(v, before[k]), k
 

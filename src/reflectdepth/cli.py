@@ -487,7 +487,11 @@ def _run_adapt(args: argparse.Namespace) -> int:
     measured = summary.get("folder_slope")
     photos_range = "too few photos with stereo" if measured is None else f"{measured:.3f}"
     seg_photos = summary.get("seg_batchnorm_photos")
-    seg = "initial statistics" if not seg_photos else f"statistics of {seg_photos} photos"
+    seg = f"statistics of {seg_photos} photos"
+    if seg_photos is None:
+        seg = "initial statistics"
+    elif seg_photos == 0:
+        seg = "initial statistics (too few photos to take theirs)"
     print(
         f"adapted on {summary['used']} of {summary['photos']} photos "
         f"({summary['with_stereo_depth']} with reflection stereo depth, "

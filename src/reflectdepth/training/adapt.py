@@ -287,6 +287,7 @@ def adapt(
         seg_photos = recalibrate_batchnorm(
             nets["segmentation"],
             folder_batches([str(p.path) for p in photos], network_size, progress=progress),
+            min_images=cfg.seg_batchnorm_min_photos,
         )
     prepared_path = out_dir / PREPARED_NAME
     if prepared_path.is_file() and prepared_path.with_suffix(".json").is_file():
@@ -367,7 +368,8 @@ def adapt(
         # stereo) and the slope the prior term kept (cfg.prior_slope, else that, else 1)
         "folder_slope": measured,
         "prior_slope": prior_slope,
-        # photos whose statistics the segmentation net took (seg_batchnorm; None: off)
+        # photos whose statistics the segmentation net took (seg_batchnorm; None: off, 0:
+        # fewer than seg_batchnorm_min_photos usable, the initial statistics kept)
         "seg_batchnorm_photos": seg_photos,
         "skipped": [{"photo": n, "reason": r} for n, r in prepared.skipped],
         "steps": int(trainer.global_step),

@@ -66,11 +66,13 @@ def folder_batches(
         yield torch.from_numpy(np.stack(batch)).float() / 255.0
 
 
-def recalibrate_batchnorm(net: torch.nn.Module, batches: Iterable[torch.Tensor]) -> int:
+def recalibrate_batchnorm(
+    net: torch.nn.Module, batches: Iterable[torch.Tensor], min_images: int = 2
+) -> int:
     """Replace the running statistics of every BatchNorm layer of ``net`` by their average
     over ``batches`` (float ``(B, 3, H, W)`` network inputs, e.g. :func:`folder_batches`);
     the weights are unchanged and ``net`` is left in eval mode. Returns the images used
-    (0: fewer than two, ``net`` unchanged).
+    (0: fewer than ``min_images`` (at least 2), ``net`` unchanged).
 
     A batch of one image is merged into the previous batch: BatchNorm in training mode needs
     more than one value per channel at a U-Net's bottleneck."""
@@ -94,7 +96,7 @@ def recalibrate_batchnorm(net: torch.nn.Module, batches: Iterable[torch.Tensor])
     device = next(net.parameters()).device
     with torch.no_grad():
         torch.optim.swa_utils.update_bn(merged(), net, device=device)
-    if used < 2:  # update_bn reset the statistics and saw nothing: put them back
+    if used < max(min_images, 2):  # too few to trust (update_bn reset them): put them back
         net.load_state_dict(before)
         used = 0
     net.eval()

@@ -328,6 +328,10 @@ class AdaptConfig(CommonConfig):
     # prepared (AdaBN, reflectdepth.training.adapt_batchnorm): the masks adapt learns from and the
     # bundle's segmentation use them; false = the initial segmentation net unchanged
     seg_batchnorm: bool = True
+    # fewer usable photos keep the initial statistics: on our scenes (statistics from random
+    # subsets of a folder, segmentation F1 on other scenes, 98.09 % with the shipped ones)
+    # 2 photos cost 0.6 points, 4-8 photos 0.2, 16 or more nothing (findings §17)
+    seg_batchnorm_min_photos: int = 16
     smoothness: float = 1e-3
     min_water_fraction: float = 0.01  # photos with less predicted water are skipped
     max_minutes: float = 25.0  # wall-clock budget of the whole command (prepare + train)
@@ -359,6 +363,10 @@ class AdaptConfig(CommonConfig):
         ):
             if not getattr(self, key) >= 0:
                 raise UserError(f"config {key}={getattr(self, key)}: must be >= 0")
+        if self.seg_batchnorm_min_photos < 2:
+            raise UserError(
+                f"config seg_batchnorm_min_photos={self.seg_batchnorm_min_photos}: must be >= 2"
+            )
         if not self.max_minutes > 0:
             raise UserError(f"config max_minutes={self.max_minutes}: must be > 0")
         if self.prior_slope is not None and not self.prior_slope > 0:
