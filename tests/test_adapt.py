@@ -302,6 +302,7 @@ def test_adapt_rejects_bad_options_before_any_work(photo_folder, tmp_path, capsy
         ["prior_weight=-1"],
         ["prior_slope=0"],
         ["seg_batchnorm_min_photos=1"],
+        ["prior_slope_photo=2"],
         ["bogus=1"],
     ):
         assert cli.main(["adapt", str(photo_folder), "--out", str(run), *extra]) == 1

@@ -8,6 +8,7 @@ from reflectdepth.depth_range import (
     MIN_SLOPE_PHOTOS,
     SLOPE_LIMITS,
     folder_slope,
+    photo_slopes,
     stereo_log_slope,
     with_log_slope,
 )
@@ -67,6 +68,13 @@ def test_folder_slope_is_a_clipped_median_of_enough_photos():
     assert folder_slope([9.0] * MIN_SLOPE_PHOTOS) == SLOPE_LIMITS[1]
 
 
+def test_photo_slopes_move_from_the_folders_towards_each_photos_own():
+    got = photo_slopes([0.4, None, 1.0, float("nan"), 9.0], folder=0.6, fraction=0.25)
+    assert got == pytest.approx([0.55, 0.6, 0.7, 0.6, SLOPE_LIMITS[1]])
+    assert photo_slopes([0.4, 1.2], 0.7, 0.0) == [0.7, 0.7]
+    assert photo_slopes([0.4, 1.2], 0.7, 1.0) == pytest.approx([0.4, 1.2])
+
+
 def test_prepared_photos_scale_only_their_prior():
     depth, dry = _scene(2, (32, 48))
     tensors = {
@@ -84,6 +92,15 @@ def test_prepared_photos_scale_only_their_prior():
             tensors["prior"][i, 0].numpy(), scaled.tensors["prior"][i, 0].numpy(), dry
         )
         assert found == pytest.approx(0.6, rel=1e-4)
+    each = prepared.with_prior_slope([0.5, 1.0])  # one slope per photo
+    np.testing.assert_array_equal(each.tensors["prior"][1], tensors["prior"][1])
+    found, _ = stereo_log_slope(
+        tensors["prior"][0, 0].numpy(), each.tensors["prior"][0, 0].numpy(), dry
+    )
+    assert found == pytest.approx(0.5, rel=1e-4)
+    assert prepared.with_prior_slope([1.0, 1.0]) is prepared
+    with pytest.raises(ValueError, match="3 slopes for 2 photos"):
+        prepared.with_prior_slope([0.5, 0.5, 0.5])
 
 
 def test_the_predictor_scales_the_network_depth_by_its_depth_slope(tiny_model):

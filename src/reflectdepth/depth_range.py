@@ -66,6 +66,19 @@ def folder_slope(slopes: Iterable[float | None]) -> float | None:
     return float(np.clip(np.median(found), *SLOPE_LIMITS))
 
 
+def photo_slopes(slopes: Iterable[float | None], folder: float, fraction: float) -> list[float]:
+    """Each photo's slope moved ``fraction`` of the way from the ``folder`` slope to its
+    own (``folder + fraction·(b − folder)``, clipped to :data:`SLOPE_LIMITS`); the folder
+    slope for a photo without one (``None``). ``fraction`` 0 = the folder's for all."""
+    out = []
+    for b in slopes:
+        if b is None or not np.isfinite(b):
+            out.append(float(folder))
+        else:
+            out.append(float(np.clip(folder + fraction * (b - folder), *SLOPE_LIMITS)))
+    return out
+
+
 def with_log_slope(depth: np.ndarray, slope: float, where: np.ndarray | None = None) -> np.ndarray:
     """``m·(D/m)^slope`` on the pixels with ``depth > 0`` (``m`` the median over ``where &
     depth > 0``, all of them by default): the log depth scaled by ``slope`` about its
@@ -82,4 +95,4 @@ def with_log_slope(depth: np.ndarray, slope: float, where: np.ndarray | None = N
     return out
 
 
-__all__ = ["folder_slope", "stereo_log_slope", "with_log_slope"]
+__all__ = ["folder_slope", "photo_slopes", "stereo_log_slope", "with_log_slope"]

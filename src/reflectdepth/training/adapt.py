@@ -54,7 +54,7 @@ from lightning.pytorch.callbacks import Callback
 
 from reflectdepth import io
 from reflectdepth.data.augment import photometric_augment
-from reflectdepth.depth_range import folder_slope
+from reflectdepth.depth_range import folder_slope, photo_slopes
 from reflectdepth.errors import UserError
 from reflectdepth.training.adapt_batchnorm import folder_batches, recalibrate_batchnorm
 from reflectdepth.training.adapt_data import PreparedPhotos, find_photos, prepare_photos
@@ -313,7 +313,11 @@ def adapt(
         prepared.save(prepared_path)
     measured = folder_slope(i.get("stereo_slope") for i in prepared.info)
     prior_slope = cfg.prior_slope if cfg.prior_slope is not None else (measured or 1.0)
-    prepared = prepared.with_prior_slope(prior_slope)
+    slopes: float | list[float] = prior_slope
+    if cfg.prior_slope is None and measured is not None and cfg.prior_slope_photo > 0:
+        own = [i.get("stereo_slope") for i in prepared.info]
+        slopes = photo_slopes(own, measured, cfg.prior_slope_photo)
+    prepared = prepared.with_prior_slope(slopes)
     pl.seed_everything(cfg.seed, workers=True, verbose=False)
     system = AdaptSystem(cfg, nets["depth"].train(), nets["pose"].train())
     loss_before = mean_loss(system, prepared)

@@ -94,18 +94,22 @@ class PreparedPhotos:
         meta = {"names": self.names, "skipped": self.skipped, "info": self.info}
         io.write_json(path.with_suffix(".json"), meta)
 
-    def with_prior_slope(self, slope: float) -> PreparedPhotos:
-        """A copy whose ``prior`` has its log depth scaled by ``slope`` about each photo's
-        median over its dry pixels (:func:`reflectdepth.depth_range.with_log_slope`); the
-        same object for ``slope == 1``."""
+    def with_prior_slope(self, slope: float | Sequence[float]) -> PreparedPhotos:
+        """A copy whose ``prior`` has its log depth scaled by ``slope`` (one for all, or one
+        per photo) about each photo's median over its dry pixels
+        (:func:`reflectdepth.depth_range.with_log_slope`); the same object where every
+        slope is 1."""
         from reflectdepth.depth_range import with_log_slope
 
-        if slope == 1.0 or len(self) == 0:
+        slopes = [float(slope)] * len(self) if np.isscalar(slope) else [float(b) for b in slope]
+        if len(slopes) != len(self):
+            raise ValueError(f"{len(slopes)} slopes for {len(self)} photos")
+        if all(b == 1.0 for b in slopes) or len(self) == 0:
             return self
         prior = self.tensors["prior"].numpy()
         dry = self.tensors["mask"].numpy() == 0
-        pairs = zip(prior, dry, strict=True)
-        scaled = np.stack([with_log_slope(p, slope, where=m) for p, m in pairs])
+        rows = zip(prior, dry, slopes, strict=True)
+        scaled = np.stack([with_log_slope(p, b, where=m) for p, m, b in rows])
         tensors = {**self.tensors, "prior": torch.from_numpy(scaled)}
         return PreparedPhotos(tensors, self.names, self.skipped, self.info)
 

@@ -319,6 +319,9 @@ class AdaptConfig(CommonConfig):
     # slope; None = the photos' own (the median of each photo's stereo depth slope against
     # the prior's: reflectdepth.depth_range, findings §16), 1 = the prior's range
     prior_slope: float | None = None
+    # with the folder's slope (prior_slope null): each photo's prior takes the folder slope
+    # moved this fraction of the way to the photo's own stereo slope (0 = the folder's)
+    prior_slope_photo: float = 0.0
     # the pose net learns each photo's reflection normal (where it has one), so that its
     # normal, the fallback where the reflection finds no plane, fits the user's photos;
     # 0 = keep the initial pose net
@@ -371,6 +374,8 @@ class AdaptConfig(CommonConfig):
             raise UserError(f"config max_minutes={self.max_minutes}: must be > 0")
         if self.prior_slope is not None and not self.prior_slope > 0:
             raise UserError(f"config prior_slope={self.prior_slope}: must be > 0 (or null)")
+        if not 0.0 <= self.prior_slope_photo <= 1.0:
+            raise UserError(f"config prior_slope_photo={self.prior_slope_photo}: must be in [0, 1]")
         if self.plane_lr is not None and not self.plane_lr > 0:
             raise UserError(f"config plane_lr={self.plane_lr}: must be > 0 (or null = lr)")
         if not 0.0 <= self.min_water_fraction < 1.0:
