@@ -13,6 +13,9 @@ network (``AdaptConfig.seg_batchnorm``).
 The statistics are the plain average over the photos (``momentum=None``, PyTorch's
 :func:`torch.optim.swa_utils.update_bn`), in the order of the file names and in fixed
 batches: the result does not depend on the run (``--resume`` recomputes it bit for bit).
+A few photos' statistics are worse than none in their own domain, so ``adapt`` takes them
+from ``AdaptConfig.seg_batchnorm_min_photos`` (16) usable photos on
+(``benchmarks/adapt_batchnorm.py --subsets``, findings §17).
 """
 
 from __future__ import annotations
