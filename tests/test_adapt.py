@@ -169,6 +169,48 @@ def test_plane_weight_0_keeps_the_initial_pose_net(photo_folder, tmp_path):
         assert before and all(torch.equal(before[k].float(), after[k].float()) for k in before)
 
 
+def test_statistics_only_writes_the_initial_model_with_the_photos_statistics(
+    photo_folder, tmp_path, capsys
+):
+    run = tmp_path / "run"
+    args = ["adapt", str(photo_folder), "--out", str(run), "--statistics-only", "--no-progress"]
+    assert cli.main([*args, "seg_batchnorm_min_photos=3"]) == 0
+    out = capsys.readouterr().out
+    assert "statistics of 3 of 3 photos" in out and "nothing trained" in out
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["statistics_only"] and summary["seg_batchnorm_photos"] == 3
+    assert not (run / "last.ckpt").exists() and not (run / "prepared.safetensors").exists()
+    for prefix in ("depth.", "pose.", "segmentation."):
+        before, after = (
+            _depth_params(SHIPPED, prefix),
+            _depth_params(run / "model.safetensors", prefix),
+        )
+        stats = {k for k in before if "running_" in k or "num_batches" in k}
+        assert all(torch.equal(before[k].float(), after[k].float()) for k in before.keys() - stats)
+        moved = any(not torch.equal(before[k].float(), after[k].float()) for k in stats)
+        assert moved == (prefix == "segmentation."), prefix
+    nets, config = load_networks(SHIPPED)
+    paths = [str(p.path) for p in find_photos(photo_folder)]
+    size = tuple(config["input_size"])
+    recalibrate_batchnorm(nets["segmentation"], folder_batches(paths, size))
+    seg = _depth_params(run / "model.safetensors", "segmentation.")
+    for k, v in nets["segmentation"].state_dict().items():
+        assert torch.equal(seg["segmentation." + k].to(v.dtype), v), k
+    shipped, ours = (
+        Predictor.from_weights(SHIPPED),
+        Predictor.from_weights(run / "model.safetensors"),
+    )
+    assert (ours.plane, ours.level, ours.fuse) == (shipped.plane, shipped.level, shipped.fuse)
+    # too few photos (the default minimum is 16), or a resume: clear errors, nothing written
+    for extra in ([], ["--resume"]):
+        other = tmp_path / f"other{len(extra)}"
+        assert cli.main(["adapt", str(photo_folder), "--out", str(other), "--statistics-only",
+                         "--no-progress", *extra]) == 1  # fmt: skip
+        err = capsys.readouterr().err
+        assert ("fewer than seg_batchnorm_min_photos=16" in err) if not extra else ("resume" in err)
+        assert not (other / "model.safetensors").exists()
+
+
 def test_a_left_right_flip_mirrors_the_reflection_normal_as_the_dataset_does():
     """The flipped photo (K's cx flipped) has the plane normal with x negated: the target the
     adaptation's left-right flip gives the pose net."""

@@ -456,6 +456,11 @@ def _add_adapt(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     p.add_argument("--steps", type=int, metavar="N", help="optimisation steps (default 1500)")
     p.add_argument("--resume", action="store_true", help="continue RUN/last.ckpt")
+    p.add_argument(
+        "--statistics-only", action="store_true",
+        help="only re-estimate the segmentation's BatchNorm statistics on the photos (seconds; "
+        "no training): RUN/model.safetensors is the initial model with them",
+    )  # fmt: skip
     _add_intrinsics_args(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides")
@@ -481,8 +486,15 @@ def _run_adapt(args: argparse.Namespace) -> int:
     summary = adapt(
         args.photos, args.out, init=args.init, config=args.config, overrides=overrides,
         resume=args.resume, fov=args.fov, intrinsics=spec, progress=not args.no_progress,
-        on_skip=warn,
+        on_skip=warn, statistics_only=args.statistics_only,
     )  # fmt: skip
+    if summary.get("statistics_only"):
+        print(
+            f"segmentation BatchNorm statistics of {summary['seg_batchnorm_photos']} of "
+            f"{summary['photos']} photos, {summary['minutes'] * 60:.0f} s; nothing trained\n"
+            f"model for predict/evaluate: {Path(args.out) / 'model.safetensors'}"
+        )
+        return 0
     before, after = summary["loss_before"], summary["loss_after"]
     measured = summary.get("folder_slope")
     photos_range = "too few photos with stereo" if measured is None else f"{measured:.3f}"

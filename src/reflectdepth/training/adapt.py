@@ -237,9 +237,14 @@ def adapt(
     progress: bool = True,
     callbacks: Iterable[Callback] = (),
     on_skip: Callable[[str, str], None] | None = None,
+    statistics_only: bool = False,
 ) -> dict[str, Any]:
     """Adapt a model to the photos of ``photos_dir``; writes the run folder ``out_dir``
     (module docstring) and returns its summary.
+
+    ``statistics_only``: only the segmentation's statistics (``seg_batchnorm``), in seconds;
+    no photo is prepared and nothing trained: ``out_dir`` gets the initial model with those
+    statistics (its ``"predict"`` defaults kept), ``config.yaml`` and ``summary.json``.
 
     ``init`` overrides the config's ``init_weights``; ``overrides`` are AdaptConfig keys
     (``["key=value", ...]`` or a dict); ``resume`` continues ``out_dir/last.ckpt`` with the
@@ -256,6 +261,8 @@ def adapt(
     overrides = parse_overrides(overrides)
     if init is not None:
         overrides["init_weights"] = str(init)
+    if resume and statistics_only:
+        raise UserError("--statistics-only trains nothing, so there is nothing to --resume")
     if resume:
         if not last.is_file():
             raise UserError(f"--resume: {last} not found (nothing to resume in {out_dir})")
@@ -289,6 +296,9 @@ def adapt(
             folder_batches([str(p.path) for p in photos], network_size, progress=progress),
             min_images=cfg.seg_batchnorm_min_photos,
         )
+    if statistics_only:
+        return _statistics_only(cfg, out_dir, nets, init_config, init_path, photos, seg_photos,
+                                started)  # fmt: skip
     prepared_path = out_dir / PREPARED_NAME
     if prepared_path.is_file() and prepared_path.with_suffix(".json").is_file():
         prepared = PreparedPhotos.load(prepared_path)
@@ -403,6 +413,44 @@ def adapt(
         "sources": [str(init_path)],
     }
     export_networks(out_dir / "model", networks, extra)
+    io.write_json(out_dir / "summary.json", summary)
+    return summary
+
+
+def _statistics_only(
+    cfg: AdaptConfig,
+    out_dir: Path,
+    nets: Mapping[str, torch.nn.Module],
+    init_config: Mapping[str, Any],
+    init_path: Path,
+    photos: list,
+    seg_photos: int | None,
+    started: float,
+) -> dict[str, Any]:
+    """``adapt(..., statistics_only=True)``: the initial bundle with the segmentation's
+    statistics from the photos; raises :class:`UserError` where they could not be taken."""
+    from reflectdepth.training.export import export_networks
+
+    if not cfg.seg_batchnorm:
+        raise UserError("--statistics-only takes the segmentation's statistics: not with "
+                        "seg_batchnorm=false")  # fmt: skip
+    if not seg_photos:
+        raise UserError(
+            f"--statistics-only: {len(photos)} photos, fewer than seg_batchnorm_min_photos="
+            f"{cfg.seg_batchnorm_min_photos} of them readable and at least the network's size"
+        )
+    summary = {
+        "photos": len(photos),
+        "statistics_only": True,
+        "seg_batchnorm_photos": seg_photos,
+        "init": str(init_path),
+        "minutes": (time.monotonic() - started) / 60.0,
+    }
+    keep = {k: v for k, v in init_config.items()
+            if k not in ("format", "version", "networks", "storage_dtype")}  # fmt: skip
+    extra = {**keep, "adapt": {"config": config_to_dict(cfg), "summary": summary},
+             "sources": [str(init_path)]}  # fmt: skip
+    export_networks(out_dir / "model", nets, extra)
     io.write_json(out_dir / "summary.json", summary)
     return summary
 
