@@ -36,6 +36,26 @@ def test_rectifying_rotation_is_a_rotation_with_the_normal_as_y(normal):
     assert R[2] @ np.cross(z, n) == pytest.approx(0.0, abs=1e-12) and R[2] @ z > 0
 
 
+@pytest.mark.parametrize("normal", [[0.0, 1.0, 0.0], [0.05, 0.97, -0.23], [-0.1, 0.9, 0.4]])
+def test_rectification_maps_equal_the_numpy_form_and_mark_rays_behind_the_camera(normal):
+    from reflectdepth.mirror_stereo import _remap_maps, _remap_maps_numpy
+
+    K = np.array([[300.0, 0.0, 255.5], [0.0, 300.0, 127.5], [0.0, 0.0, 1.0]])
+    n = np.array(normal) / np.linalg.norm(normal)
+    flip = np.diag([1.0, -1.0, 1.0]) @ (np.eye(3) - 2.0 * np.outer(n, n))
+    for rotation in (rectifying_rotation(n), rectifying_rotation(n) @ flip.T):
+        np.testing.assert_allclose(
+            _remap_maps(K, rotation, 256, 512), _remap_maps_numpy(K, rotation, 256, 512),
+            rtol=1e-6, atol=1e-9,
+        )  # fmt: skip
+    # a 70-degree turn about the y axis puts part of the view behind the camera
+    c, s = np.cos(np.radians(70.0)), np.sin(np.radians(70.0))
+    turned = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    maps = _remap_maps(K, turned, 256, 512)
+    assert (maps == -1e6).any() and (maps > -1e5).any()
+    np.testing.assert_array_equal(maps, _remap_maps_numpy(K, turned, 256, 512))
+
+
 @pytest.mark.parametrize(
     "pose", [{"pitch_deg": 0.0, "roll_deg": 0.0}, {"pitch_deg": -9.0, "roll_deg": 2.5}]
 )

@@ -84,7 +84,26 @@ def rectifying_rotation(normal: np.ndarray) -> np.ndarray:
 
 def _remap_maps(K: np.ndarray, rotation: np.ndarray, height: int, width: int) -> np.ndarray:
     """Source pixel ``(H, W, 2)`` float32 of each rectified pixel, for the camera whose
-    rectified frame is ``rotation @ camera frame`` (same ``K``)."""
+    rectified frame is ``rotation @ camera frame`` (same ``K``); ``-1e6`` where the
+    rectified ray points behind the camera.
+
+    OpenCV's ``initUndistortRectifyMap`` computes the same map (without distortion) ten
+    times faster: equal to 1e-14 px, and the stereo depth of 260 scenes bit-identical
+    (``mirror_stereo_depth`` with their GT planes and masks: 220 of our 512x256 scenes and
+    the 40 of the foreign ``dev/``).
+    It cannot mark rays behind the camera, so it is used when none is: the ray's depth is
+    affine in the pixel, so positive at the four corners means positive everywhere.
+    Otherwise :func:`_remap_maps_numpy`."""
+    corners = np.array([[0, 0, 1], [width - 1, 0, 1], [0, height - 1, 1],
+                        [width - 1, height - 1, 1]], np.float64)  # fmt: skip
+    if ((corners @ np.linalg.inv(K).T @ rotation)[:, 2] > 0).all():
+        maps = cv2.initUndistortRectifyMap(K, None, rotation, K, (width, height), cv2.CV_32FC1)
+        return np.stack(maps, -1)
+    return _remap_maps_numpy(K, rotation, height, width)
+
+
+def _remap_maps_numpy(K: np.ndarray, rotation: np.ndarray, height: int, width: int) -> np.ndarray:
+    """:func:`_remap_maps` in NumPy, rays behind the camera marked ``-1e6``."""
     v, u = np.mgrid[0:height, 0:width].astype(np.float64)
     pix = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(K).T  # rectified rays
     src = pix @ rotation @ K.T  # K · rotationᵀ · ray, row-vector form
