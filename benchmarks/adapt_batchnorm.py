@@ -34,12 +34,15 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
+def _seg(segmentation: dict) -> dict[str, float]:
+    """Precision, recall and their F1 (fractions) of a ``SegmentationAccumulator`` result."""
+    p, r = segmentation["precision"], segmentation["recall"]
+    return {"precision": p, "recall": r, "f1": 2 * p * r / max(p + r, 1e-12)}
+
+
 def _scores(result: dict) -> dict[str, float]:
-    p, r = result["segmentation"]["precision"], result["segmentation"]["recall"]
     return {
-        "precision": p,
-        "recall": r,
-        "f1": 2 * p * r / max(p + r, 1e-12),
+        **_seg(result["segmentation"]),
         "entire": result["entire"]["abs_rel"],
         "non_reflective": result["non_reflective"]["abs_rel"],
         "water": result["water"]["abs_rel"],
@@ -47,21 +50,22 @@ def _scores(result: dict) -> dict[str, float]:
 
 
 def seg_scores(net, images, gt, size) -> tuple[float, float, float]:
-    """Precision, recall and F1 (%) of ``net``'s water (``prob >= 0.5`` after bilinear
-    up-sampling, as the Predictor does) on ``images`` (N, 3, H, W) against ``gt`` (N, 1, H, W)
-    bool, the network run at ``size`` (W, H)."""
+    """Precision, recall and F1 (%) of ``net``'s water probability (bilinearly up-sampled, as
+    the Predictor does) on ``images`` (N, 3, H, W) against ``gt`` (N, 1, H, W), the network run
+    at ``size`` (W, H); pooled over all pixels by ``evaluate``'s ``SegmentationAccumulator``."""
     import torch
     import torch.nn.functional as F
+
+    from reflectdepth.metrics import SegmentationAccumulator
 
     x = F.interpolate(images, size=size[::-1], mode="bilinear", align_corners=False,
                       antialias=True).clamp(0, 1)  # fmt: skip
     with torch.no_grad():
         prob = torch.cat([net(x[i : i + 16]).prob for i in range(0, len(x), 16)])
-    water = F.interpolate(prob, size=gt.shape[-2:], mode="bilinear", align_corners=False) >= 0.5
-    tp, fp = int((water & gt).sum()), int((water & ~gt).sum())
-    fn = int((~water & gt).sum())
-    p, r = tp / max(tp + fp, 1), tp / max(tp + fn, 1)
-    return 100 * p, 100 * r, 200 * p * r / max(p + r, 1e-12)
+    seg = SegmentationAccumulator()
+    seg.update(F.interpolate(prob, size=gt.shape[-2:], mode="bilinear", align_corners=False), gt)
+    found = _seg(seg.compute())
+    return 100 * found["precision"], 100 * found["recall"], 100 * found["f1"]
 
 
 def subsets(args, paths: list[str]) -> None:
