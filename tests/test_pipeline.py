@@ -432,6 +432,27 @@ def test_an_implausible_network_normal_is_flagged_not_replaced(predictor):
     assert above.to_json()["plane"]["rejected_normal"] is None
 
 
+def test_a_predictor_from_loaded_networks_uses_them_with_the_bundles_defaults(tmp_path):
+    """``Predictor.from_bundle`` (what ``adapt`` prepares with): the very network objects,
+    and the same size, threshold and ``"predict"`` defaults as ``from_weights`` reads."""
+    from reflectdepth.training.export import load_networks
+
+    nets = {"depth": DepthNet(width=4), "pose": PoseNet()}
+    config = {
+        "input_size": [64, 32],
+        "train_config": {"pose_source": "reflection", "seg_threshold": 0.4},
+        "predict": {"level": "stereo", "depth_slope": 0.8},
+    }
+    path = export_networks(tmp_path / "bundle", nets, config)
+    loaded, loaded_config = load_networks(path)
+    bundle = Predictor.from_bundle(loaded, loaded_config, [path])
+    assert bundle.depth_net is loaded["depth"] and bundle.pose_net is loaded["pose"]
+    assert bundle.describe() == Predictor.from_weights(path).describe()
+    assert (bundle.plane, bundle.level, bundle.depth_slope) == ("reflection", "stereo", 0.8)
+    assert bundle.threshold == 0.4 and bundle.network_size == (64, 32)
+    assert Predictor.from_bundle(loaded, loaded_config, level="network").level == "network"
+
+
 def test_a_model_trained_on_the_reflection_plane_predicts_with_it(tmp_path):
     nets = {"depth": DepthNet(width=4), "pose": PoseNet()}
     config = {"input_size": [64, 32], "train_config": {"pose_source": "reflection"}}

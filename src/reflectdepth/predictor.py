@@ -216,13 +216,30 @@ class Predictor:
         else:
             paths = list(path)
         networks, config = load_merged(paths)
+        return cls.from_bundle(networks, config, paths, device, network_size, threshold, **options)
+
+    @classmethod
+    def from_bundle(
+        cls,
+        networks: Mapping[str, torch.nn.Module],
+        config: Mapping[str, Any],
+        source: Sequence[PathLike] = (),
+        device: str | torch.device = "cpu",
+        network_size: tuple[int, int] | None = None,
+        threshold: float | None = None,
+        **options: Any,
+    ) -> Predictor:
+        """:meth:`from_weights` for networks already loaded from a bundle with JSON
+        ``config`` (its size, threshold and ``"predict"`` defaults apply alike). The networks
+        are used, not copied: ``adapt`` prepares with the very networks it trains."""
         size = network_size
         if size is None and config.get("input_size"):
             size = tuple(int(v) for v in config["input_size"])
+        options = dict(options)
         trained_threshold = bundle_defaults(config, options)
         if threshold is None:
             threshold = DEFAULT_THRESHOLD if trained_threshold is None else trained_threshold
-        return cls(networks, size, threshold, config, [str(p) for p in paths], device, **options)
+        return cls(networks, size, threshold, config, [str(p) for p in source], device, **options)
 
     # ------------------------------------------------------------------ description
 

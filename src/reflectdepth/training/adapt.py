@@ -306,10 +306,10 @@ def adapt(
             if on_skip is not None:
                 on_skip(name, reason)
     else:
-        predictor = Predictor.from_weights(
-            init_path, plane="reflection", level="network", fuse="none", runtime="torch"
-        )
-        predictor.seg_net.load_state_dict(nets["segmentation"].state_dict())  # seg_batchnorm
+        predictor = Predictor.from_bundle(
+            nets, init_config, [init_path], plane="reflection", level="network", fuse="none",
+            runtime="torch",
+        )  # fmt: skip
         prepared = prepare_photos(
             photos, predictor, network_size, fov=fov, intrinsics=intrinsics,
             stereo=cfg.stereo,
