@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import base64
 import os
+import subprocess
+import sys
 
 import cv2
 import numpy as np
@@ -513,3 +515,19 @@ def test_written_files_get_the_usual_permissions(tmp_path):
         os.umask(old)
     for name in ["w.safetensors", "w.json", "x.json"]:
         assert stat.S_IMODE((tmp_path / name).stat().st_mode) == 0o644, name
+
+
+def test_exr_and_checkpoints_load_on_first_use_and_stay_reachable_from_io():
+    """Reading a photo needs neither OpenEXR nor the checkpoint code (start-up): they are
+    imported when first used, and ``io.write_depth_exr`` / ``io.load_weights`` still work."""
+    code = (
+        "import sys\nfrom reflectdepth import io\n"
+        "assert 'OpenEXR' not in sys.modules and 'reflectdepth.checkpoints' not in sys.modules\n"
+        "from reflectdepth import checkpoints, exr\n"
+        "assert io.load_weights is checkpoints.load_weights\n"
+        "assert io.save_weights is checkpoints.save_weights\n"
+        "assert io.write_depth_exr is exr.write_depth_exr\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+    with pytest.raises(AttributeError, match="no attribute 'read_weights'"):
+        io.read_weights  # noqa: B018

@@ -13,12 +13,11 @@ half-written file and a failed write leaves nothing behind (atomic against crash
 process; no ``fsync``, so not against power loss).
 
 Depth formats: 16-bit PNG holding ``metres * png_scale`` (KITTI convention, scale 256), ``.npy``
-(float), and OpenEXR, read and written through the ``OpenEXR`` package (the reference
-implementation: every compression, scanline and tiled files, HALF/FLOAT/UINT channels).
+(float), and OpenEXR (:mod:`reflectdepth.exr`, imported only when an EXR file is met).
 
-Checkpoints are safetensors files with their configuration as JSON beside them
-(``NAME.safetensors`` + ``NAME.json``); ``.ckpt``/``.pt`` files load with
-``torch.load(weights_only=True)`` only.
+Checkpoints (:func:`save_weights`, :func:`load_weights`) live in :mod:`reflectdepth.checkpoints`
+and :func:`write_depth_exr` in :mod:`reflectdepth.exr`; both stay reachable here
+(``io.load_weights``), imported on first use.
 """
 
 from __future__ import annotations
@@ -35,7 +34,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import OpenEXR
 from PIL import Image, ImageOps
 
 from reflectdepth.errors import UserError
@@ -258,7 +256,9 @@ def read_depth(path: PathLike, png_scale: float = 256.0) -> np.ndarray:
         arr = _squeeze_2d(_load_npy(path, "depth"), path, "depth")
         return clean_depth(arr.astype(np.float32))
     if suffix == ".exr":
-        return clean_depth(_read_exr(path))
+        from reflectdepth.exr import read_exr
+
+        return clean_depth(read_exr(path))
     if suffix == ".png":
         if not (png_scale > 0 and math.isfinite(png_scale)):
             raise UserError(f"png_scale must be a positive number, got {png_scale}")
@@ -285,7 +285,9 @@ def depth_size(path: PathLike, png_scale: float = 256.0) -> tuple[int, int]:
     if suffix == ".npy":
         return _npy_size(path, "depth")
     if suffix == ".exr":
-        return _exr_size(path)
+        from reflectdepth.exr import exr_size
+
+        return exr_size(path)
     if suffix == ".png":
         mode, size = _header(path, "depth")
         if not (mode.startswith("I;16") or mode == "I"):
@@ -295,80 +297,6 @@ def depth_size(path: PathLike, png_scale: float = 256.0) -> tuple[int, int]:
             )
         return size
     raise UserError(f"cannot read depth: {path} (unknown format '{path.suffix}'; {_DEPTH_FORMATS})")
-
-
-# --------------------------------------------------------------------------------------------
-# OpenEXR (through the OpenEXR package, the reference implementation)
-
-_EXR_DEPTH_CHANNELS = ("Z", "Y", "R", "depth", "Depth", "depth.Z", "Depth.Z", "depth.V")
-
-
-def _open_exr(path: Path, header_only: bool = False) -> tuple[list[str], tuple[int, int], dict]:
-    """``(channel names, (width, height), {name: pixels})`` of the first part of an EXR file.
-
-    With ``header_only`` the pixels are not decoded and the pixel dict is empty. Everything is
-    taken out inside the ``with``: closing the file empties the header dict it handed out.
-    """
-    try:
-        with OpenEXR.File(str(path), separate_channels=True, header_only=header_only) as exr:
-            header = exr.header()
-            names = [channel.name for channel in header.get("channels", [])]
-            (x0, y0), (x1, y1) = header["dataWindow"]
-            size = (int(x1) - int(x0) + 1, int(y1) - int(y0) + 1)
-            planes = {} if header_only else {n: c.pixels for n, c in exr.channels().items()}
-    except Exception as exc:  # the bindings raise plain Exception/RuntimeError/ValueError
-        raise UserError(
-            f"cannot read depth: {path} (not a readable OpenEXR file: {_reason(exc)})"
-        ) from None
-    if not names:
-        raise UserError(f"cannot read depth: {path} (OpenEXR file has no channels)")
-    return names, size, planes
-
-
-def _pick_exr_channel(names: list[str], path: Path) -> str:
-    if len(names) == 1:
-        return names[0]
-    for name in _EXR_DEPTH_CHANNELS:
-        if name in names:
-            return name
-    for name in names:
-        if name.endswith((".Z", ".Depth", ".depth")):
-            return name
-    raise UserError(
-        f"cannot read depth: {path} (no depth channel among {sorted(names)}; "
-        f"expected one of {', '.join(_EXR_DEPTH_CHANNELS[:4])})"
-    )
-
-
-def _read_exr(path: Path) -> np.ndarray:
-    """EXR depth as float32 ``(H, W)`` (not yet cleaned)."""
-    names, _, planes = _open_exr(path)
-    pixels = planes.get(_pick_exr_channel(names, path))
-    if pixels is None:
-        raise UserError(f"cannot read depth: {path} (OpenEXR depth channel has no pixel data)")
-    return _squeeze_2d(np.asarray(pixels), path, "depth").astype(np.float32)
-
-
-def _exr_size(path: Path) -> tuple[int, int]:
-    """``(width, height)`` of an EXR file's data window, from its header only."""
-    names, size, _ = _open_exr(path, header_only=True)
-    _pick_exr_channel(names, path)  # a file read_depth would refuse fails here already
-    return size
-
-
-def write_depth_exr(path: PathLike, depth: np.ndarray, channel: str = "Z") -> Path:
-    """Write ``depth`` ``(H, W)`` metres as a single-channel float32 OpenEXR file, atomically.
-
-    Invalid values (NaN, inf, ``<= 0``) are written as 0. ZIP-compressed scanlines, written by
-    the OpenEXR package; ``channel`` names the channel (``Z`` by default).
-    """
-    if not isinstance(channel, str) or not channel:
-        raise ValueError(f"channel must be a non-empty string, got {channel!r}")
-    depth = np.ascontiguousarray(clean_depth(_check_2d(depth, "depth")), dtype=np.float32)
-    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
-    with atomic_path(path) as tmp:  # the temporary name keeps the .exr suffix
-        OpenEXR.File(header, {channel: depth}).write(str(tmp))
-    return Path(path)
 
 
 # --------------------------------------------------------------------------------------------
@@ -550,91 +478,19 @@ write_png = write_image_png
 write_depth_png = write_depth_png16
 
 
-# --------------------------------------------------------------------------------------------
-# checkpoints
+_ELSEWHERE = {
+    "write_depth_exr": "reflectdepth.exr",
+    "save_weights": "reflectdepth.checkpoints",
+    "load_weights": "reflectdepth.checkpoints",
+}
 
 
-def _weights_paths(path: PathLike) -> tuple[Path, Path]:
-    path = Path(path)
-    base = path.with_suffix("") if path.suffix.lower() == ".safetensors" else path
-    return base.with_name(base.name + ".safetensors"), base.with_name(base.name + ".json")
+def __getattr__(name: str) -> Any:
+    """``io.write_depth_exr``, ``io.save_weights``, ``io.load_weights``: from their modules,
+    imported on first use (PEP 562), so that reading a photo imports neither OpenEXR nor
+    the checkpoint code."""
+    if name in _ELSEWHERE:
+        import importlib
 
-
-def save_weights(path: PathLike, state_dict: Mapping[str, Any], config: Mapping[str, Any]) -> Path:
-    """Save ``state_dict`` as ``NAME.safetensors`` and ``config`` as ``NAME.json`` beside it.
-
-    ``path`` is ``NAME`` or ``NAME.safetensors``. Both files are written atomically; the config
-    is also stored in the safetensors metadata (key ``"config"``), so the weights file alone is
-    enough to rebuild the model. Tensors are copied to CPU and made contiguous. Returns the
-    safetensors path.
-    """
-    import torch
-    from safetensors.torch import save_file
-
-    weights_path, config_path = _weights_paths(path)
-    tensors = {}
-    for key, value in state_dict.items():
-        if not isinstance(value, torch.Tensor):
-            raise ValueError(f"state_dict['{key}'] is a {type(value).__name__}, not a tensor")
-        tensors[key] = value.detach().to("cpu").contiguous().clone()  # clone: no shared storage
-    config_text = json.dumps(_nan_to_none(dict(config)), default=_json_default, allow_nan=False)
-    with atomic_path(weights_path) as tmp:
-        save_file(tensors, str(tmp), metadata={"config": config_text, "format": "pt"})
-    write_json(config_path, json.loads(config_text))
-    return weights_path
-
-
-def load_weights(path: PathLike) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Load ``(state_dict, config)`` saved by :func:`save_weights` (tensors on CPU).
-
-    ``path`` is ``NAME``, ``NAME.safetensors``, or a ``.ckpt``/``.pt``/``.pth`` file loaded
-    with ``torch.load(weights_only=True)`` (a Lightning checkpoint gives its ``state_dict`` and
-    ``hyper_parameters``). The config comes from ``NAME.json`` beside the weights, else from
-    the safetensors metadata, else ``{}``. Missing, corrupt or unsafe files raise
-    :class:`UserError` naming the file.
-    """
-    import torch
-
-    path = Path(path)
-    if path.suffix.lower() in (".ckpt", ".pt", ".pth"):
-        path = _existing_file(path)
-        try:
-            obj = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception as exc:  # pickle, zip and safety errors all surface here
-            raise UserError(f"cannot read checkpoint: {path} ({_reason(exc)})") from None
-        if isinstance(obj, Mapping) and "state_dict" in obj:
-            state, config = obj["state_dict"], obj.get("hyper_parameters") or {}
-        else:
-            state, config = obj, {}
-        if not isinstance(state, Mapping) or not all(
-            isinstance(v, torch.Tensor) for v in state.values()
-        ):
-            raise UserError(f"cannot read checkpoint: {path} (no state_dict of tensors in it)")
-        return dict(state), dict(config)
-
-    from safetensors import safe_open
-
-    weights_path, config_path = _weights_paths(path)
-    weights_path = _existing_file(weights_path)
-    try:
-        state, metadata = {}, {}
-        with safe_open(str(weights_path), framework="pt", device="cpu") as fh:
-            metadata = fh.metadata() or {}
-            for key in fh.keys():
-                state[key] = fh.get_tensor(key)
-    except Exception as exc:  # safetensors raises its own SafetensorError and others
-        raise UserError(f"cannot read checkpoint: {weights_path} ({_reason(exc)})") from None
-    if config_path.is_file():
-        config = read_json(config_path)
-    elif "config" in metadata:
-        try:
-            config = json.loads(metadata["config"])
-        except json.JSONDecodeError:
-            raise UserError(
-                f"cannot read checkpoint: {weights_path} (bad config metadata)"
-            ) from None
-    else:
-        config = {}
-    if not isinstance(config, dict):
-        raise UserError(f"cannot read checkpoint config: {config_path} (not a JSON object)")
-    return state, config
+        return getattr(importlib.import_module(_ELSEWHERE[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

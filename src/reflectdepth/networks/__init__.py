@@ -68,7 +68,8 @@ def bundle_state(
     ``networks`` maps registry names (``"segmentation"``, ``"depth"``, ``"pose"``) to
     modules; keys become ``"<name>.<parameter>"``. Returns ``(state_dict, configs)`` where
     ``configs[name]`` is that network's ``.config`` — save them with
-    :func:`reflectdepth.io.save_weights` (e.g. under a ``"networks"`` key of the JSON config).
+    :func:`reflectdepth.checkpoints.save_weights` (e.g. under a ``"networks"`` key of the
+    JSON config).
     """
     state: dict[str, torch.Tensor] = {}
     configs: dict[str, dict[str, Any]] = {}

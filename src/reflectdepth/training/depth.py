@@ -60,7 +60,7 @@ def _normal_error_deg(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
 
 def load_segmentation_net(path: str) -> torch.nn.Module:
     """A frozen :class:`SegmentationNet` from a weights file exported by ``train_segmentation``."""
-    from reflectdepth.io import load_weights
+    from reflectdepth.checkpoints import load_weights
 
     state, config = load_weights(path)
     if "segmentation" not in config.get("networks", {}):

@@ -16,7 +16,7 @@ from typing import Any
 
 import torch
 
-from reflectdepth import io
+from reflectdepth import checkpoints
 from reflectdepth.errors import UserError
 from reflectdepth.networks import bundle_state, networks_from_bundle
 
@@ -49,14 +49,14 @@ def export_networks(
     state = {k: v.to(dtype) if v.is_floating_point() else v for k, v in state.items()}
     config = {"format": EXPORT_FORMAT, "version": 1, **dict(extra or {}), "networks": configs}
     config["storage_dtype"] = storage_dtype
-    return io.save_weights(path, state, config)
+    return checkpoints.save_weights(path, state, config)
 
 
 def load_networks(
     path: str | os.PathLike, names: Iterable[str] | None = None
 ) -> tuple[dict[str, torch.nn.Module], dict[str, Any]]:
     """Networks (eval mode, CPU) and the JSON config of an :func:`export_networks` file."""
-    state, config = io.load_weights(path)
+    state, config = checkpoints.load_weights(path)
     if config.get("format") != EXPORT_FORMAT or "networks" not in config:
         raise UserError(f"{path}: not a reflectdepth network export (model.safetensors)")
     try:

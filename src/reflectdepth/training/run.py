@@ -34,7 +34,7 @@ from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 from lightning.pytorch.loggers import CSVLogger, Logger, TensorBoardLogger
 from lightning.pytorch.utilities import rank_zero_only
 
-from reflectdepth import io
+from reflectdepth import checkpoints
 from reflectdepth.data.datamodule import WaterSceneDataModule
 from reflectdepth.errors import UserError
 from reflectdepth.training.config import (
@@ -238,7 +238,7 @@ def export_checkpoint(
     for path in (source, config):
         if not path.is_file():
             raise UserError(f"cannot export {run_dir}: {path} not found")
-    state, _ = io.load_weights(source)  # a clear error for a corrupt checkpoint
+    state, _ = checkpoints.load_weights(source)  # a clear error for a corrupt checkpoint
     kind = "depth" if any(k.startswith("depth_net.") for k in state) else "segmentation"
     cfg = load_config(kind, config)
     dest = Path(out) if out is not None else run_dir / source.stem / EXPORT_NAME
