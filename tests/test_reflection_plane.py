@@ -20,6 +20,7 @@ from reflectdepth.reflection_plane import (
     normal_from_correspondences,
     plane_roll_deg,
     reflection_correspondences,
+    reflection_keypoints,
 )
 
 K = np.array([[180.0, 0.0, 127.5], [0.0, 180.0, 63.5], [0.0, 0.0, 1.0]])
@@ -95,6 +96,20 @@ def test_rendered_scenes_recover_the_pitch_and_roll():
         errors.append(angle_deg(found.normal, s.plane_normal))
         level.append(angle_deg(np.array([0.0, 1.0, 0.0]), s.plane_normal))
     assert max(errors) < 1.0 and min(level) > 6.0
+
+
+def test_keypoints_of_the_dry_part_and_of_the_flipped_water_lie_where_they_belong():
+    """The dry keypoints lie on dry pixels and the water ones, mapped back from the flipped
+    photo, on water pixels; an all-dry or all-water mask gives none."""
+    s = render_scene(1, 256, 128, family="town", pitch_deg=6.0, roll_deg=2.0, ripple=0.0)
+    keys = reflection_keypoints(s.rgb, s.mask)
+    assert keys is not None and len(keys.dry) >= 20 and len(keys.water) >= 20
+    assert keys.dry_descriptors.shape == (len(keys.dry), 128) and keys.width == 256
+    for points, water in ((keys.dry, False), (keys.water, True)):
+        u, v = np.round(points).astype(int).T
+        assert np.mean(s.mask[v.clip(0, 127), u.clip(0, 255)] == water) > 0.95
+    assert reflection_keypoints(s.rgb, np.zeros_like(s.mask)) is None
+    assert reflection_keypoints(s.rgb, np.ones_like(s.mask)) is None
 
 
 def test_two_nearest_matches_a_brute_force_search():

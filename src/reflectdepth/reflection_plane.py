@@ -40,6 +40,7 @@ __all__ = [
     "MAX_ROLL_DEG",
     "PlaneCheck",
     "PlaneEstimate",
+    "ReflectionKeypoints",
     "above_horizon_fraction",
     "check_plane_normal",
     "estimate_plane_normal",
@@ -47,6 +48,7 @@ __all__ = [
     "normal_from_correspondences",
     "plane_roll_deg",
     "reflection_correspondences",
+    "reflection_keypoints",
 ]
 
 LEVEL = np.array([0.0, 1.0, 0.0])
@@ -154,6 +156,62 @@ def normal_from_correspondences(
     return best, best_in
 
 
+@dataclasses.dataclass
+class ReflectionKeypoints:
+    """SIFT keypoints of a photo's dry part and of its water seen flipped upside down (the
+    virtual view), from :func:`reflection_keypoints`.
+
+    Attributes:
+        dry: ``(N, 2)`` pixels ``(u, v)`` of the dry part's keypoints.
+        dry_descriptors: ``float32 (N, 128)`` their SIFT descriptors.
+        water: ``(M, 2)`` pixels ``(u, v)`` of the flipped water's keypoints, in the photo's
+            own (unflipped) coordinates.
+        water_descriptors: ``float32 (M, 128)``.
+        width: the photo's width in pixels.
+    """
+
+    dry: np.ndarray
+    dry_descriptors: np.ndarray
+    water: np.ndarray
+    water_descriptors: np.ndarray
+    width: int
+
+
+def reflection_keypoints(
+    image: np.ndarray, mask: np.ndarray, *, contrast_threshold: float = 0.01
+) -> ReflectionKeypoints | None:
+    """Keypoints of the dry part of ``image`` and of its water flipped upside down.
+
+    Args:
+        image: ``uint8 (H, W, 3)`` RGB (or ``(H, W)`` gray).
+        mask: ``bool (H, W)`` water.
+        contrast_threshold: SIFT's detection threshold (low: the reflection is dim).
+
+    Returns:
+        :class:`ReflectionKeypoints`, or ``None`` when the mask is empty or full or either
+        part has fewer than 2 keypoints. Both parts are contrast-equalised (CLAHE).
+    """
+    gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+    mask = np.asarray(mask, bool)
+    height, width = gray.shape
+    if not mask.any() or mask.all():
+        return None
+    clahe = cv2.createCLAHE(clipLimit=3.0, tileGridSize=(4, 4))
+    sift = cv2.SIFT_create(contrastThreshold=contrast_threshold, edgeThreshold=20)
+    dry = (~mask).astype(np.uint8) * 255
+    water_flipped = np.ascontiguousarray(mask[::-1]).astype(np.uint8) * 255
+    keys_a, desc_a = sift.detectAndCompute(clahe.apply(gray), dry)
+    keys_b, desc_b = sift.detectAndCompute(
+        clahe.apply(np.ascontiguousarray(gray[::-1])), water_flipped
+    )
+    if desc_a is None or desc_b is None or len(keys_a) < 2 or len(keys_b) < 2:
+        return None
+    a = np.array([k.pt for k in keys_a], np.float64)
+    b = np.array([k.pt for k in keys_b], np.float64)
+    b[:, 1] = height - 1 - b[:, 1]  # undo the flip: the reflection's pixels
+    return ReflectionKeypoints(a, desc_a.astype(np.float32), b, desc_b.astype(np.float32), width)
+
+
 def reflection_correspondences(
     image: np.ndarray,
     mask: np.ndarray,
@@ -174,32 +232,18 @@ def reflection_correspondences(
 
     Returns:
         ``p (N, 2)``, ``q (N, 2)``: pixels ``(u, v)`` of the scene point and of its
-        reflection, both in the photo's coordinates (``q`` below ``p``).
+        reflection, both in the photo's coordinates (``q`` below ``p``); the keypoints are
+        :func:`reflection_keypoints`'.
     """
-    gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
-    mask = np.asarray(mask, bool)
-    height, width = gray.shape
-    empty = np.zeros((0, 2))
-    if not mask.any() or mask.all():
-        return empty, empty
-    clahe = cv2.createCLAHE(clipLimit=3.0, tileGridSize=(4, 4))
-    sift = cv2.SIFT_create(contrastThreshold=contrast_threshold, edgeThreshold=20)
-    dry = (~mask).astype(np.uint8) * 255
-    water_flipped = np.ascontiguousarray(mask[::-1]).astype(np.uint8) * 255
-    keys_a, desc_a = sift.detectAndCompute(clahe.apply(gray), dry)
-    keys_b, desc_b = sift.detectAndCompute(
-        clahe.apply(np.ascontiguousarray(gray[::-1])), water_flipped
-    )
-    if desc_a is None or desc_b is None or len(keys_a) < 2 or len(keys_b) < 2:
-        return empty, empty
-    a = np.array([k.pt for k in keys_a], np.float64)
-    b = np.array([k.pt for k in keys_b], np.float64)
-    b[:, 1] = height - 1 - b[:, 1]  # undo the flip: the reflection's pixels
-    two, dist = _two_nearest(desc_a, desc_b)
+    keypoints = reflection_keypoints(image, mask, contrast_threshold=contrast_threshold)
+    if keypoints is None:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    a, b = keypoints.dry, keypoints.water
+    two, dist = _two_nearest(keypoints.dry_descriptors, keypoints.water_descriptors)
     best = b[two[:, 0]]
     keep = (
         (dist[:, 0] < ratio * dist[:, 1])
-        & (np.abs(a[:, 0] - best[:, 0]) < column_band * width)
+        & (np.abs(a[:, 0] - best[:, 0]) < column_band * keypoints.width)
         & (best[:, 1] > a[:, 1])  # the reflection lies below its source
     )
     return a[keep], best[keep]
