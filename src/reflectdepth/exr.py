@@ -2,7 +2,8 @@
 implementation: every compression, scanline and tiled files, HALF/FLOAT/UINT channels).
 
 :func:`reflectdepth.io.read_depth` and :func:`~reflectdepth.io.depth_size` come here for an
-``.exr`` file (imported then only: the package costs ~25 ms of a command's start-up).
+``.exr`` file, and import it then only: the package's import took 22–34 ms of a
+command's start-up (``python -X importtime -c "import reflectdepth.io"`` before the split).
 Depth is ``float32`` ``(H, W)`` z-depth in metres; errors are :class:`UserError` naming the
 file.
 """

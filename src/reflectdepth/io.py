@@ -16,8 +16,8 @@ Depth formats: 16-bit PNG holding ``metres * png_scale`` (KITTI convention, scal
 (float), and OpenEXR (:mod:`reflectdepth.exr`, imported only when an EXR file is met).
 
 Checkpoints (:func:`save_weights`, :func:`load_weights`) live in :mod:`reflectdepth.checkpoints`
-and :func:`write_depth_exr` in :mod:`reflectdepth.exr`; both stay reachable here
-(``io.load_weights``), imported on first use.
+and :func:`write_depth_exr` in :mod:`reflectdepth.exr`; all three stay reachable here
+(e.g. ``io.load_weights``), imported on first use.
 """
 
 from __future__ import annotations
