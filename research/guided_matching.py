@@ -36,14 +36,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 INPUTS = ["none", "gamma 1.6", "blur", "noise", "jpeg 30"]
 
 
-def guided_matches(image, mask, K, prior, angle_deg: float, ratio: float = 0.8):
-    """``p, q`` (N, 2): matches near the epipolar lines of the ``prior`` normal (3,)."""
-    from reflectdepth.reflection_plane import reflection_keypoints
-
-    found = reflection_keypoints(image, mask)  # those of the unguided matching
-    if found is None:
-        return np.zeros((0, 2)), np.zeros((0, 2))
-    a, da, b, db = found.dry, found.dry_descriptors, found.water, found.water_descriptors
+def guided_matches(keys, K, prior, angle_deg: float, ratio: float = 0.8):
+    """``p, q`` (N, 2): matches among ``keys`` (``reflection_plane.reflection_keypoints``,
+    those of the unguided matching) near the epipolar lines of the ``prior`` normal (3,)."""
+    a, da, b, db = keys.dry, keys.dry_descriptors, keys.water, keys.water_descriptors
     e = K @ prior
     toward = e[None, :2] - a * e[2]
     toward /= np.maximum(np.linalg.norm(toward, axis=1, keepdims=True), 1e-12)
@@ -59,12 +55,14 @@ def guided_matches(image, mask, K, prior, angle_deg: float, ratio: float = 0.8):
     return a[keep], b[two[keep, 0]]
 
 
-def guided_normal(image, mask, K, prior, angle_deg: float):
-    """The guided estimate (3,) that passes ``check_plane_normal`` against ``prior``, or
-    ``None``."""
+def guided_normal(keys, mask, K, prior, angle_deg: float):
+    """The guided estimate (3,) from ``keys`` (``None`` = too few keypoints) that passes
+    ``check_plane_normal`` against ``prior``, or ``None``."""
     from reflectdepth.reflection_plane import check_plane_normal, normal_from_correspondences
 
-    p, q = guided_matches(image, mask, K, prior, angle_deg)
+    if keys is None:
+        return None
+    p, q = guided_matches(keys, K, prior, angle_deg)
     if len(p) < 4:
         return None
     normal, inliers = normal_from_correspondences(p, q, K)
@@ -75,7 +73,6 @@ def guided_normal(image, mask, K, prior, angle_deg: float):
 
 def planes(args) -> None:
     """Mean GT-plane error of the fallback photos that take the guided estimate, per angle."""
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
     from robustness import PERTURBATIONS, _uint8
 
     from reflectdepth.data import WaterSceneDataset
@@ -84,6 +81,7 @@ def planes(args) -> None:
         check_plane_normal,
         estimate_plane_normal,
         normal_angle_deg,
+        reflection_keypoints,
     )
 
     predictor = Predictor.from_weights(None, runtime="torch", plane="network")
@@ -101,8 +99,9 @@ def planes(args) -> None:
                 if est is not None and check_plane_normal(est, pred.mask, K, net).passed:
                     continue  # the reflection's own estimate is used: not a fallback
                 fallbacks += 1
+                keys = reflection_keypoints(rgb, pred.mask)  # once for every angle
                 for a in args.angles:
-                    found = guided_normal(rgb, pred.mask, K, net, a)
+                    found = guided_normal(keys, pred.mask, K, net, a)
                     if found is not None:
                         errors[a][0].append(normal_angle_deg(net, gt))
                         errors[a][1].append(normal_angle_deg(found, gt))
@@ -123,6 +122,7 @@ def evaluate_ab(args) -> None:
     from reflectdepth import predict_steps
     from reflectdepth.evaluation import evaluate
     from reflectdepth.predictor import Predictor
+    from reflectdepth.reflection_plane import reflection_keypoints
 
     plain = predict_steps.reflection_normal
     taken = []
@@ -130,9 +130,9 @@ def evaluate_ab(args) -> None:
     def with_guided(x, mask, K, normal, i):
         source, checks, rejected = plain(x, mask, K, normal, i)
         if source == "network":
-            net = normal[i].double().cpu().numpy()
-            found = guided_normal(predict_steps.image_to_uint8(x), mask.cpu().numpy(),
-                                  K.double().cpu().numpy(), net, args.angle)  # fmt: skip
+            net, water = normal[i].double().cpu().numpy(), mask.cpu().numpy()
+            keys = reflection_keypoints(predict_steps.image_to_uint8(x), water)
+            found = guided_normal(keys, water, K.double().cpu().numpy(), net, args.angle)
             if found is not None:
                 normal[i] = torch.from_numpy(found).to(normal)
                 taken.append(i)
