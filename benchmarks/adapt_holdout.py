@@ -14,7 +14,12 @@ the held-out photos' own stereo depth — the reflection's measurement, no label
   the entire image's one scale, so it needs the dry level right away from the matches too);
 * ``slope``: the folder slope of the stereo depth against the network's
   (:func:`reflectdepth.depth_range.folder_slope`; 1 = the network spreads its depths as the
-  reflection does).
+  reflection does);
+* ``pose normal``: the pose net's angle to the reflection's normal on the held-out photos
+  that have one (the fallback where the reflection finds no plane; ``plane_weight > 0``
+  trains it);
+* ``steps`` and ``minutes``: the run's own (a variant may set ``max_steps``; minutes
+  include preparing, and are timings only where nothing else runs).
 
     .venv/bin/python benchmarks/adapt_holdout.py --reference runs/adapt \\
         --photos ../shared/foreign/pool --steps 500 \\
@@ -66,10 +71,30 @@ def half_level_errors(depth: np.ndarray, stereo: np.ndarray, valid: np.ndarray) 
 
 
 @torch.no_grad()
-def score(weights: Path, held: PreparedPhotos) -> tuple[float, float, float | None, int]:
-    """(mean stereo AbsRel, mean half-photo level AbsRel, folder slope, photos scored) of the
-    bundle's depth network."""
+def pose_angles(pose_net: torch.nn.Module, held: PreparedPhotos) -> np.ndarray:
+    """Degrees between the pose net's normal and the reflection's, on the held-out photos
+    that have one (the pose net's input as adapt's plane term gives it)."""
+    from reflectdepth import geometry
+
+    keep = [i for i, info in enumerate(held.info) if info.get("plane_source") == "reflection"]
+    angles = []
+    for i in keep:
+        image = held.tensors["image"][i : i + 1].float() / 255.0
+        mask, K = held.tensors["mask"][i : i + 1].float(), held.tensors["K"][i : i + 1]
+        normal = pose_net(image * (1.0 - mask), geometry.flip_vertical(image, K))["normal"][0]
+        ref = held.tensors["normal"][i].double()
+        cos = float(normal.double() @ ref / normal.double().norm() / ref.norm())
+        angles.append(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+    return np.asarray(angles)
+
+
+@torch.no_grad()
+def score(weights: Path, held: PreparedPhotos) -> tuple[float, float, float | None, int, str]:
+    """(mean stereo AbsRel, mean half-photo level AbsRel, folder slope, photos scored, the
+    pose net's mean / median angle to the reflection normals) of the bundle's networks."""
     nets, _ = load_networks(weights)
+    angles = pose_angles(nets["pose"].eval(), held)
+    pose = f"{angles.mean():.2f} / {np.median(angles):.2f} ({len(angles)})" if len(angles) else "-"
     net = nets["depth"].eval()
     errors, levels, slopes = [], [], []
     for i in range(len(held)):
@@ -86,7 +111,7 @@ def score(weights: Path, held: PreparedPhotos) -> tuple[float, float, float | No
         errors.append(float(np.mean(np.abs(d - s) / s)))
         levels += half_level_errors(depth, stereo, valid)
         slopes.append(stereo_log_slope(depth, stereo, dry)[0])
-    return float(np.mean(errors)), float(np.mean(levels)), folder_slope(slopes), len(errors)
+    return float(np.mean(errors)), float(np.mean(levels)), folder_slope(slopes), len(errors), pose
 
 
 def main() -> None:
@@ -105,24 +130,27 @@ def main() -> None:
     held = subset(prepared, held_idx)
     print(f"{len(train_idx)} photos adapted on, {len(held_idx)} held out, {args.steps} steps; "
           f"{machine()}")  # fmt: skip
-    print("| variant | held-out stereo AbsRel | level AbsRel (halves) | folder slope | photos |")
-    print("|---|---|---|---|---|")
+    print("| variant | held-out stereo AbsRel | level AbsRel (halves) | folder slope | photos "
+          "| pose normal: mean / median deg (photos) | steps | minutes |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         cfg = load_config("adapt", reference / "config.yaml")
         initial = Path(cfg.init_weights) if cfg.init_weights else default_weights_path()
-        err, level, slope, n = score(initial, held)
-        print(f"| the initial model | {err:.4f} | {level:.4f} | {slope:.3f} | {n} |")
+        err, level, slope, n, pose = score(initial, held)
+        print(f"| the initial model | {err:.4f} | {level:.4f} | {slope:.3f} | {n} | {pose} "
+              "| 0 | - |")  # fmt: skip
         for variant in args.variants:
             run = Path(tmp) / f"run{args.variants.index(variant)}"
             run.mkdir()
             subset(prepared, train_idx).save(run / PREPARED_NAME)
-            adapt(
+            summary = adapt(
                 args.photos, run, progress=False,
                 overrides=[f"max_steps={args.steps}", "max_minutes=600", *args.common,
                            *variant.split()],
             )  # fmt: skip
-            err, level, slope, n = score(run / "model.safetensors", held)
-            print(f"| `{variant}` | {err:.4f} | {level:.4f} | {slope:.3f} | {n} |", flush=True)
+            err, level, slope, n, pose = score(run / "model.safetensors", held)
+            print(f"| `{variant}` | {err:.4f} | {level:.4f} | {slope:.3f} | {n} | {pose} "
+                  f"| {summary['steps']} | {summary['minutes']:.1f} |", flush=True)  # fmt: skip
             shutil.rmtree(run)
 
 

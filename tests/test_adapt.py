@@ -189,6 +189,26 @@ def test_plane_weight_0_keeps_the_initial_pose_net(photo_folder, tmp_path):
         assert before and all(torch.equal(before[k].float(), after[k].float()) for k in before)
 
 
+def test_plane_every_trains_the_pose_net_on_those_steps_only(photo_folder, tmp_path):
+    common = ["batch_size=2", "seg_batchnorm=false", "prior_slope=0.5"]
+    once = adapt(photo_folder, tmp_path / "once", progress=False,
+                 overrides=[*common, "max_steps=1"])  # fmt: skip
+    sparse = adapt(photo_folder, tmp_path / "sparse", progress=False,
+                   overrides=[*common, "max_steps=3", "plane_every=3"])  # fmt: skip
+    assert once["steps"] == 1 and sparse["steps"] == 3
+    # steps 1 and 2 leave the pose net as step 0 left it (weights and BatchNorm statistics)
+    a = _depth_params(tmp_path / "once" / "model.safetensors", "pose.")
+    b = _depth_params(tmp_path / "sparse" / "model.safetensors", "pose.")
+    initial = _depth_params(SHIPPED, "pose.")
+    assert a and all(torch.equal(a[k], b[k]) for k in a)
+    assert not all(torch.equal(a[k].float(), initial[k].float()) for k in a)  # step 0 trained it
+    depth_a = _depth_params(tmp_path / "once" / "model.safetensors", "depth.")
+    depth_b = _depth_params(tmp_path / "sparse" / "model.safetensors", "depth.")
+    assert not all(torch.equal(depth_a[k], depth_b[k]) for k in depth_a)  # the depth net went on
+    with pytest.raises(UserError, match="plane_every"):
+        adapt(photo_folder, tmp_path / "bad", progress=False, overrides=["plane_every=0"])
+
+
 def test_statistics_only_writes_the_initial_model_with_the_photos_statistics(
     photo_folder, tmp_path, capsys
 ):

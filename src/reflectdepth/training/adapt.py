@@ -115,7 +115,7 @@ class AdaptSystem(pl.LightningModule):
     net) on prepared photos with the loss of the module docstring.
 
     Logged every step: ``train/loss``, ``train/stereo``, ``train/prior``, ``train/smoothness``
-    and with the pose net ``train/plane``.
+    and with the pose net ``train/plane`` (on the steps that train it: ``plane_every``).
     """
 
     def __init__(
@@ -132,17 +132,21 @@ class AdaptSystem(pl.LightningModule):
         self.depth_net = depth_net
         self.pose_net = pose_net if config.plane_weight > 0 else None
 
-    def terms(self, batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    def terms(
+        self, batch: Mapping[str, torch.Tensor], plane: bool = True
+    ) -> dict[str, torch.Tensor]:
         """The loss and its terms (scalars) of one batch (:func:`adaptation_terms`, and
-        :func:`plane_term` for the pose net)."""
+        :func:`plane_term` for the pose net unless ``plane`` is false)."""
         terms = adaptation_terms(self.depth_net, batch, self.cfg)
-        if self.pose_net is not None:
+        if self.pose_net is not None and plane:
             terms["plane"] = plane_term(self.pose_net, batch)
             terms["loss"] = terms["loss"] + self.cfg.plane_weight * terms["plane"]
         return terms
 
     def training_step(self, batch: Mapping[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
-        terms = self.terms(batch)
+        # the pose net's term on every plane_every-th step: on the others its parameters get
+        # no gradient, and Adam leaves them (and their moments) as they are
+        terms = self.terms(batch, plane=self.global_step % self.cfg.plane_every == 0)
         if not bool(torch.isfinite(terms["loss"])):
             raise FloatingPointError(
                 f"adaptation loss is not finite at step {self.global_step}; lower lr "

@@ -327,6 +327,9 @@ class AdaptConfig(CommonConfig):
     # 0 = keep the initial pose net
     plane_weight: float = 1.0
     plane_lr: float | None = None  # the pose net's learning rate (None = lr)
+    # the pose net's term on every plane_every-th step only (its ResNet18 forward and
+    # backward is ~0.7 s of a step's ~1.1 s on two cores): more depth steps in the budget
+    plane_every: int = 1
     # re-estimate the segmentation net's BatchNorm statistics on the photos before they are
     # prepared (AdaBN, reflectdepth.training.adapt_batchnorm): the masks adapt learns from and the
     # bundle's segmentation use them; false = the initial segmentation net unchanged
@@ -376,6 +379,8 @@ class AdaptConfig(CommonConfig):
             raise UserError(f"config prior_slope={self.prior_slope}: must be > 0 (or null)")
         if not 0.0 <= self.prior_slope_photo <= 1.0:
             raise UserError(f"config prior_slope_photo={self.prior_slope_photo}: must be in [0, 1]")
+        if self.plane_every < 1:
+            raise UserError(f"config plane_every={self.plane_every}: must be >= 1")
         if self.plane_lr is not None and not self.plane_lr > 0:
             raise UserError(f"config plane_lr={self.plane_lr}: must be > 0 (or null = lr)")
         if not 0.0 <= self.min_water_fraction < 1.0:
