@@ -649,3 +649,12 @@ def test_reflection_visibility_of_a_lone_surface_hides_nothing():
     depth[..., 3, 4] = 0.0
     visible = G.reflection_visibility(depth, K, R, t, rel_tol=0.0)
     assert visible.sum() == h * w - 1 and not visible[..., 3, 4]
+
+
+def test_the_warp_lives_in_its_own_module_and_stays_reachable_from_geometry():
+    from reflectdepth import warp
+
+    assert G.reflection_warp is warp.reflection_warp
+    assert G.reflection_visibility is warp.reflection_visibility
+    with pytest.raises(AttributeError, match="no_such_function"):
+        G.no_such_function  # noqa: B018

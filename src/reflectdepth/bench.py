@@ -448,7 +448,7 @@ def train_step_call(
 
 def warp_loss_call(spec: BenchSpec, settings: Mapping[str, Any], device: torch.device) -> Callable:
     """Reflection warp + photometric loss (config's loss and kernel) + backward."""
-    from reflectdepth import geometry
+    from reflectdepth import geometry, warp
     from reflectdepth.losses import masked_mean, photometric_error
 
     inputs = _inputs(spec, spec.train_batch, device)
@@ -461,7 +461,7 @@ def warp_loss_call(spec: BenchSpec, settings: Mapping[str, Any], device: torch.d
         depth = depth0.clone().requires_grad_(True)
         distance = torch.ones(b, device=device, requires_grad=True)
         R, t = geometry.mirror_pose(normal, distance)
-        warped, valid = geometry.reflection_warp(image, depth, K, R, t, mask)
+        warped, valid = warp.reflection_warp(image, depth, K, R, t, mask)
         keep = 1.0 - mask
         pe = photometric_error(image * keep, warped * keep, spec.loss, 0.75, spec.kernel)
         loss = masked_mean(pe, valid * keep)

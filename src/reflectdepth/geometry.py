@@ -2,9 +2,11 @@
 
 Pinhole maths (intrinsics, back-projection, projection), the vertical flip that turns the
 reflection into the virtual camera's image, the mirror pose across the water plane and its
-inverse, the depth of the water plane itself, and the reflection warp that synthesises the
-real view from the reflection. Every function is batched, differentiable, device-agnostic and
-follows the dtype of its inputs (float32 by contract; float64 works for gradcheck).
+inverse and the depth of the water plane itself (the reflection warp that synthesises the
+real view from the reflection is :mod:`reflectdepth.warp`, still reachable here as
+``geometry.reflection_warp`` / ``geometry.reflection_visibility``). Every function is
+batched, differentiable, device-agnostic and follows the dtype of its inputs (float32 by
+contract; float64 works for gradcheck).
 
 Conventions (used everywhere in this package):
 
@@ -42,8 +44,6 @@ __all__ = [
     "plane_from_pose",
     "pose_from_axis_angle",
     "project",
-    "reflection_visibility",
-    "reflection_warp",
     "scale_intrinsics",
 ]
 
@@ -57,11 +57,10 @@ before dividing, so projections stay finite and gradients bounded near ``z = 0``
 RAY_EPS = 1e-6
 """Smallest ``n·r`` (``r = K⁻¹[u, v, 1]``, unit z) for which a ray counts as meeting the plane."""
 
-_INSIDE_SLACK = 1e-3  # pixels a warp sample may lie outside [0, W-1] x [0, H-1] and count as inside
 _FLIP = (1.0, -1.0, 1.0)  # diagonal of F = diag(1, -1, 1), the flip y -> -y
 
 
-def _check(name: str, x: object, spec: tuple[int | str, ...], sizes: dict[str, int]) -> None:
+def check_shape(name: str, x: object, spec: tuple[int | str, ...], sizes: dict[str, int]) -> None:
     """Raise a readable ``ValueError`` unless ``x`` is a float tensor of shape ``spec``.
 
     ``spec`` holds ints (exact sizes) and names (``"B"``, ``"H"``...); a name is bound by the
@@ -131,7 +130,7 @@ def scale_intrinsics(
     Returns:
         ``(B, 3, 3)``.
     """
-    _check("K", K, ("B", 3, 3), {})
+    check_shape("K", K, ("B", 3, 3), {})
     sx = torch.as_tensor(sx, dtype=K.dtype, device=K.device).expand(K.shape[0])
     sy = torch.as_tensor(sy, dtype=K.dtype, device=K.device).expand(K.shape[0])
     zero, one = torch.zeros_like(sx), torch.ones_like(sx)
@@ -156,7 +155,7 @@ def crop_intrinsics(
         K: ``(B, 3, 3)`` pixels.
         left, top: pixels, floats or ``(B,)`` tensors.
     """
-    _check("K", K, ("B", 3, 3), {})
+    check_shape("K", K, ("B", 3, 3), {})
     shift = torch.zeros_like(K)
     shift[:, 0, 2] = torch.as_tensor(left, dtype=K.dtype, device=K.device)
     shift[:, 1, 2] = torch.as_tensor(top, dtype=K.dtype, device=K.device)
@@ -221,8 +220,8 @@ def backproject(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
         Points ``(B, 3, H, W)`` in the camera frame, in the unit of ``depth``.
     """
     sizes: dict[str, int] = {}
-    _check("depth", depth, ("B", 1, "H", "W"), sizes)
-    _check("K", K, ("B", 3, 3), sizes)
+    check_shape("depth", depth, ("B", 1, "H", "W"), sizes)
+    check_shape("K", K, ("B", 3, 3), sizes)
     b, _, h, w = depth.shape
     return (_rays(K, h, w) * depth.reshape(b, 1, h * w)).reshape(b, 3, h, w)
 
@@ -243,8 +242,8 @@ def project(
         ``uv`` ``(B, 2, H, W)`` pixel coordinates (u, v) and the unclamped ``z`` ``(B, 1, H, W)``.
     """
     sizes: dict[str, int] = {}
-    _check("points", points, ("B", 3, "H", "W"), sizes)
-    _check("K", K, ("B", 3, 3), sizes)
+    check_shape("points", points, ("B", 3, "H", "W"), sizes)
+    check_shape("K", K, ("B", 3, 3), sizes)
     b, _, h, w = points.shape
     p = K @ points.reshape(b, 3, h * w)
     z = p[:, 2:3]
@@ -280,8 +279,8 @@ def grid_sample_pixels(
         ``(B, C, H_out, W_out)``.
     """
     sizes: dict[str, int] = {}
-    _check("image", image, ("B", "C", "H", "W"), sizes)
-    _check("uv", uv, ("B", 2, "H_out", "W_out"), sizes)
+    check_shape("image", image, ("B", "C", "H", "W"), sizes)
+    check_shape("uv", uv, ("B", 2, "H_out", "W_out"), sizes)
     if padding_mode not in ("zeros", "border"):
         raise ValueError(f"padding_mode must be 'zeros' or 'border', got {padding_mode!r}")
     h, w = image.shape[-2:]
@@ -306,8 +305,8 @@ def flip_vertical(image: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
         ``(B, C, H, W)``.
     """
     sizes: dict[str, int] = {}
-    _check("image", image, ("B", "C", "H", "W"), sizes)
-    _check("K", K, ("B", 3, 3), sizes)
+    check_shape("image", image, ("B", "C", "H", "W"), sizes)
+    check_shape("K", K, ("B", 3, 3), sizes)
     b, _, h, w = image.shape
     cy = K[:, 1, 2]
     if bool(((cy - (h - 1) / 2.0).abs() <= 1e-4).all()):
@@ -336,8 +335,8 @@ def mirror_pose(normal: torch.Tensor, distance: torch.Tensor) -> tuple[torch.Ten
         ``R`` ``(B, 3, 3)``, ``t`` ``(B, 3)``.
     """
     sizes: dict[str, int] = {}
-    _check("normal", normal, ("B", 3), sizes)
-    _check("distance", distance, ("B",), sizes)
+    check_shape("normal", normal, ("B", 3), sizes)
+    check_shape("distance", distance, ("B",), sizes)
     flip = normal.new_tensor(_FLIP)
     eye = torch.eye(3, dtype=normal.dtype, device=normal.device)
     householder = eye - 2.0 * normal[:, :, None] * normal[:, None, :]
@@ -358,8 +357,8 @@ def normal_from_pitch_roll(pitch: torch.Tensor, roll: torch.Tensor) -> torch.Ten
         pitch, roll: ``(B,)`` radians.
     """
     sizes: dict[str, int] = {}
-    _check("pitch", pitch, ("B",), sizes)
-    _check("roll", roll, ("B",), sizes)
+    check_shape("pitch", pitch, ("B",), sizes)
+    check_shape("roll", roll, ("B",), sizes)
     return torch.stack(
         [-torch.sin(roll), torch.cos(roll) * torch.cos(pitch), torch.cos(roll) * torch.sin(pitch)],
         dim=1,
@@ -380,8 +379,8 @@ def plane_from_pose(R: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, tor
         ``normal`` ``(B, 3)`` (unit), ``distance`` ``(B,)`` in the unit of ``t``.
     """
     sizes: dict[str, int] = {}
-    _check("R", R, ("B", 3, 3), sizes)
-    _check("t", t, ("B", 3), sizes)
+    check_shape("R", R, ("B", 3, 3), sizes)
+    check_shape("t", t, ("B", 3), sizes)
     centre = -(R.transpose(1, 2) @ t[:, :, None])[:, :, 0]
     length = centre.norm(dim=1).clamp(min=torch.finfo(centre.dtype).tiny ** 0.5)
     return centre / length[:, None], 0.5 * length
@@ -400,8 +399,8 @@ def pose_from_axis_angle(
         ``R`` ``(B, 3, 3)`` (kornia's Rodrigues formula), ``t`` ``(B, 3)`` (= ``translation``).
     """
     sizes: dict[str, int] = {}
-    _check("axis_angle", axis_angle, ("B", 3), sizes)
-    _check("translation", translation, ("B", 3), sizes)
+    check_shape("axis_angle", axis_angle, ("B", 3), sizes)
+    check_shape("translation", translation, ("B", 3), sizes)
     return axis_angle_to_rotation_matrix(axis_angle), translation
 
 
@@ -424,9 +423,9 @@ def plane_depth(
         ``(B, 1, H, W)`` z-depth in the unit of ``distance``; ``0`` = no hit.
     """
     sizes: dict[str, int] = {}
-    _check("normal", normal, ("B", 3), sizes)
-    _check("distance", distance, ("B",), sizes)
-    _check("K", K, ("B", 3, 3), sizes)
+    check_shape("normal", normal, ("B", 3), sizes)
+    check_shape("distance", distance, ("B",), sizes)
+    check_shape("K", K, ("B", 3, 3), sizes)
     if height < 1 or width < 1:
         raise ValueError(f"height and width must be >= 1, got {height}, {width}")
     denom = (normal[:, None, :] @ _rays(K, height, width))[:, 0]  # (B, H·W)
@@ -477,173 +476,16 @@ def metric_scale(distance: torch.Tensor, camera_height: float | torch.Tensor) ->
     Returns:
         ``(B,)`` scale; multiply a ``(B, 1, H, W)`` depth by ``scale[:, None, None, None]``.
     """
-    _check("distance", distance, ("B",), {})
+    check_shape("distance", distance, ("B",), {})
     h = torch.as_tensor(camera_height, dtype=distance.dtype, device=distance.device)
     return h / distance
 
 
-# ----------------------------------------------------------------------------- warp
+def __getattr__(name: str) -> object:
+    """``geometry.reflection_warp`` / ``reflection_visibility`` (DESIGN.md §7's contract) live in
+    :mod:`reflectdepth.warp`, imported on first use (it imports this module)."""
+    if name in ("reflection_warp", "reflection_visibility"):
+        from reflectdepth import warp
 
-
-def reflection_warp(
-    image: torch.Tensor,
-    depth: torch.Tensor,
-    K: torch.Tensor,
-    R: torch.Tensor,
-    t: torch.Tensor,
-    water_mask: torch.Tensor,
-    eps: float = Z_EPS,
-    occlusion: bool = False,
-    occlusion_tol: float = 0.03,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Synthesise the real view from the reflection (paper eq. 4).
-
-    For each pixel ``p = (u, v)`` with depth ``D(p)``: ``X = D(p)·K⁻¹[u, v, 1]ᵀ``,
-    ``X_v = R X + t``, ``p' = (u', v') = π(K X_v)`` in the flipped image, i.e. the ORIGINAL
-    image at ``(u', 2·cy - v')``, sampled bilinearly. Valid where that location lies inside
-    the image, ``z_v > eps``, ``D(p) > 0`` and the bilinearly sampled water mask is > 0.5.
-    Compare ``warped`` with ``image`` on ``valid`` non-water pixels.
-
-    Gradients flow to ``image``, ``depth``, ``K``, ``R`` and ``t``; they are finite
-    everywhere (``z_v`` is clamped to ``eps`` before dividing and invalid pixels get zero).
-
-    Args:
-        image: ``(B, C, H, W)`` the original (unflipped) photo.
-        depth: ``(B, 1, H, W)`` z-depth of the real pixels (``0`` = none).
-        K: ``(B, 3, 3)`` pixels, zero skew.
-        R, t: ``(B, 3, 3)``, ``(B, 3)`` pose ``T_virtual_real`` (e.g. :func:`mirror_pose`).
-        water_mask: ``(B, 1, H, W)`` of ``image``, water = 1 (bool accepted).
-        eps: smallest z-depth in front of the virtual camera, depth units.
-        occlusion: also mark invalid the pixels whose mirror image is hidden in the reflection
-            behind a nearer point of ``depth`` (:func:`reflection_visibility`; beyond the
-            paper, off by default). Only non-water pixels take part: the water pixels are the
-            mirror, so their ``depth`` never occludes and they come back invalid. The mask
-            carries no gradient.
-        occlusion_tol: relative ``z_v`` margin of that test.
-
-    Returns:
-        ``warped`` ``(B, C, H, W)`` (0 where invalid) and ``valid`` ``(B, 1, H, W)`` in {0, 1},
-        both in ``image``'s dtype.
-    """
-    if isinstance(water_mask, torch.Tensor) and water_mask.dtype == torch.bool:
-        water_mask = water_mask.to(image.dtype if image.is_floating_point() else torch.float32)
-    sizes: dict[str, int] = {}
-    _check("image", image, ("B", "C", "H", "W"), sizes)
-    _check("depth", depth, ("B", 1, "H", "W"), sizes)
-    _check("K", K, ("B", 3, 3), sizes)
-    _check("R", R, ("B", 3, 3), sizes)
-    _check("t", t, ("B", 3), sizes)
-    _check("water_mask", water_mask, ("B", 1, "H", "W"), sizes)
-    b, _, h, w = image.shape
-
-    points = backproject(depth, K).reshape(b, 3, h * w)
-    points_v = (R @ points + t[:, :, None]).reshape(b, 3, h, w)
-    uv, z_v = project(points_v, K, eps=eps)
-    u = uv[:, 0:1]
-    v = 2.0 * K[:, 1, 2].reshape(b, 1, 1, 1) - uv[:, 1:2]  # flipped row -> original row
-    loc = torch.cat([u, v], 1)
-
-    # Border padding and a small slack keep edge pixels valid when rounding puts their sample a
-    # hair outside [0, W-1] (a level camera maps column 0 to u' = -1e-7); further out is invalid.
-    sampled = grid_sample_pixels(
-        torch.cat([image, water_mask.to(image.dtype)], 1), loc, padding_mode="border"
-    )
-    warped, mask_at = sampled[:, :-1], sampled[:, -1:]
-    slack = _INSIDE_SLACK
-    valid = (
-        (u >= -slack)
-        & (u <= w - 1 + slack)
-        & (v >= -slack)
-        & (v <= h - 1 + slack)
-        & (z_v > eps)
-        & (depth > 0)
-        & (mask_at > 0.5)
-    ).to(image.dtype)
-    if occlusion:
-        # water pixels are the mirror, not scene points: they neither occlude nor are scored
-        valid = valid * (water_mask < 0.5).to(valid.dtype)
-        valid = valid * _visible(loc.detach(), z_v.detach(), valid, occlusion_tol).to(valid.dtype)
-    return warped * valid, valid
-
-
-def reflection_visibility(
-    depth: torch.Tensor,
-    K: torch.Tensor,
-    R: torch.Tensor,
-    t: torch.Tensor,
-    valid: torch.Tensor | None = None,
-    rel_tol: float = 0.03,
-    eps: float = Z_EPS,
-) -> torch.Tensor:
-    """Which real pixels the reflection actually shows: a z-buffer in the virtual camera.
-
-    Every candidate pixel ``p`` (``valid``, default ``depth > 0``) lands at ``p'`` in the
-    flipped image with virtual depth ``z_v`` (as in :func:`reflection_warp`). Each ``z_v`` is
-    splatted to the four pixels around ``p'`` keeping the minimum; ``p`` is visible unless the
-    buffer at the pixel nearest ``p'`` holds a point more than ``rel_tol`` nearer — then the
-    water there reflects that nearer point instead, and ``p``'s warped sample is a different
-    surface. Only points of ``depth`` can occlude (something the real camera does not see but
-    the reflection does, e.g. a bridge's underside, is not caught). Splatting to four pixels
-    closes the holes of up to one pixel that a magnifying reflection leaves between samples.
-
-    Args:
-        depth: ``(B, 1, H, W)`` z-depth of the real pixels (``0`` = none).
-        K: ``(B, 3, 3)`` pixels.
-        R, t: ``(B, 3, 3)``, ``(B, 3)`` pose ``T_virtual_real``.
-        valid: optional ``(B, 1, H, W)`` candidates, float or bool (e.g. the warp's ``valid``);
-            points outside it neither occlude nor count as visible.
-        rel_tol: a point is occluded when the buffer holds ``z < z_v·(1 - rel_tol)``.
-        eps: smallest ``z_v`` in front of the virtual camera.
-
-    Returns:
-        ``(B, 1, H, W)`` bool, no gradient.
-    """
-    sizes: dict[str, int] = {}
-    _check("depth", depth, ("B", 1, "H", "W"), sizes)
-    _check("K", K, ("B", 3, 3), sizes)
-    _check("R", R, ("B", 3, 3), sizes)
-    _check("t", t, ("B", 3), sizes)
-    with torch.no_grad():
-        b, _, h, w = depth.shape
-        points_v = (R @ backproject(depth, K).reshape(b, 3, h * w) + t[:, :, None]).reshape(
-            b, 3, h, w
-        )
-        uv, z_v = project(points_v, K, eps=eps)
-        loc = torch.cat([uv[:, 0:1], 2.0 * K[:, 1, 2].reshape(b, 1, 1, 1) - uv[:, 1:2]], 1)
-        cand = (depth > 0) & (z_v > eps)
-        if valid is not None:
-            if valid.dtype == torch.bool:
-                valid = valid.to(depth.dtype)
-            _check("valid", valid, ("B", 1, "H", "W"), sizes)
-            cand = cand & (valid > 0.5)
-        return _visible(loc, z_v, cand, rel_tol)
-
-
-def _visible(
-    loc: torch.Tensor, z_v: torch.Tensor, cand: torch.Tensor, rel_tol: float
-) -> torch.Tensor:
-    """z-buffer test of :func:`reflection_visibility` on precomputed sample locations.
-
-    ``loc`` ``(B, 2, H, W)`` pixel coordinates of each point's reflection in the original
-    image, ``z_v`` ``(B, 1, H, W)`` its virtual depth, ``cand`` ``(B, 1, H, W)`` the points that
-    take part. Returns ``(B, 1, H, W)`` bool (False outside ``cand``).
-    """
-    b, _, h, w = z_v.shape
-    cand = cand > 0.5 if cand.is_floating_point() else cand.bool()
-    z = torch.where(cand, z_v, torch.full_like(z_v, float("inf"))).reshape(b, -1)
-    u = torch.nan_to_num(loc[:, 0], nan=-1.0).clamp(-2.0, w + 1.0).reshape(b, -1)
-    v = torch.nan_to_num(loc[:, 1], nan=-1.0).clamp(-2.0, h + 1.0).reshape(b, -1)
-    base = torch.arange(b, device=z.device)[:, None] * (h * w)
-    buffer = torch.full((b * h * w,), float("inf"), dtype=z.dtype, device=z.device)
-    u0, v0 = u.floor(), v.floor()
-    for du in (0.0, 1.0):
-        for dv in (0.0, 1.0):
-            uu, vv = u0 + du, v0 + dv
-            inside = (uu >= 0) & (uu <= w - 1) & (vv >= 0) & (vv <= h - 1) & torch.isfinite(z)
-            index = (base + vv.clamp(0, h - 1).long() * w + uu.clamp(0, w - 1).long())[inside]
-            buffer.scatter_reduce_(0, index, z[inside], reduce="amin")
-    ur = u.round().clamp(0, w - 1).long()
-    vr = v.round().clamp(0, h - 1).long()
-    nearest = buffer[(base + vr * w + ur).reshape(-1)].reshape(b, -1)
-    visible = torch.isfinite(z) & (z * (1.0 - rel_tol) <= nearest)
-    return visible.reshape(b, 1, h, w)
+        return getattr(warp, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

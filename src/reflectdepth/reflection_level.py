@@ -28,7 +28,7 @@ from typing import Any, NamedTuple
 import torch
 import torch.nn.functional as F
 
-from reflectdepth import geometry
+from reflectdepth import geometry, warp
 from reflectdepth.losses import photometric_error
 
 #: Default sweep: depths (camera heights) from under one camera height to the networks'
@@ -70,7 +70,7 @@ def far_depth_cap(
     with torch.no_grad():
         keep = 1.0 - mask
         far = torch.full_like(image[:, :1], far_depth)
-        warped, valid = geometry.reflection_warp(image, far, K, R.detach(), t.detach(), mask)
+        warped, valid = warp.reflection_warp(image, far, K, R.detach(), t.detach(), mask)
         pe = photometric_error(image * keep, warped * keep, loss, alpha, kernel, gaussian)
         sel = (valid * keep) > 0.5
         if not bool(sel.any()):
@@ -185,7 +185,7 @@ def photometric_level(
             cap = torch.as_tensor(cap, dtype=image.dtype)
             depth = levels[:, None, None, None].expand(n, 1, *img.shape[-2:]).contiguous()
             rep = [x.expand(n, *x.shape[1:]) for x in (img, Kb, Rb, tb, m)]
-            warped, valid = geometry.reflection_warp(
+            warped, valid = warp.reflection_warp(
                 rep[0], depth, rep[1], rep[2], rep[3], rep[4], occlusion=occlusion
             )
             pe = photometric_error(rep[0] * keep, warped * keep, loss, alpha, kernel, gaussian)

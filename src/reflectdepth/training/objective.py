@@ -38,7 +38,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from reflectdepth import geometry
+from reflectdepth import geometry, warp
 from reflectdepth.losses import edge_aware_smoothness, photometric_error, photometric_term
 from reflectdepth.reflection_level import (
     far_depth_cap,
@@ -181,7 +181,7 @@ class DepthObjective:
                 result.update(pe_cap=cap)
             photos = []
             for s, depth in enumerate(depths):
-                warped, valid = geometry.reflection_warp(
+                warped, valid = warp.reflection_warp(
                     image32,
                     depth.float(),
                     K.float(),

@@ -1,7 +1,7 @@
 """Ground-truth self-check of a rendered scene: does its reflection obey DESIGN.md §2?
 
 Warps the reflection with the scene's GT depth and the GT mirror pose
-(:func:`reflectdepth.geometry.reflection_warp`) and scores the result against the real pixels
+(:func:`reflectdepth.warp.reflection_warp`) and scores the result against the real pixels
 with PASSIM (:func:`reflectdepth.losses.passim`, box window). Three pixel sets are scored:
 
 * ``valid`` — the paper's warp: the reflection sample exists (inside the image, in front of
@@ -21,8 +21,9 @@ import torch
 import torch.nn.functional as F
 
 from reflectdepth.data.synth.generate import SynthScene
-from reflectdepth.geometry import backproject, grid_sample_pixels, mirror_pose, reflection_warp
+from reflectdepth.geometry import backproject, grid_sample_pixels, mirror_pose
 from reflectdepth.losses import passim
+from reflectdepth.warp import reflection_warp
 
 __all__ = ["reflection_scores", "scene_tensors"]
 
