@@ -91,6 +91,7 @@ def test_rendered_scenes_recover_the_pitch_and_roll():
         s = render_scene(seed, 256, 128, family=family, pitch_deg=6.0, roll_deg=2.0, ripple=0.0)
         found = estimate_plane_normal(s.rgb, s.mask, s.K)
         assert found.normal is not None and found.inliers >= 20
+        assert found.p.shape == found.q.shape == (found.inliers, 2)  # kept for the fusion
         p, q = reflection_correspondences(s.rgb, s.mask)
         assert np.all(q[:, 1] > p[:, 1])  # the reflection lies below its source
         errors.append(angle_deg(found.normal, s.plane_normal))

@@ -6,7 +6,10 @@ seen at pixel ``q`` (the image of the mirror point ``X' = X + 2(d − n·X)n``),
 image line through the *epipole* ``e ~ K·C' ~ K·n`` — the vertical vanishing point of the
 water plane — whatever the depth of ``X``. The depth only slides ``q`` along that line; the
 line's direction is the plane's normal. Given correspondences, ``e`` is the common point of
-the lines ``p × q`` (least squares by SVD, RANSAC over pairs) and ``n = K⁻¹e / |K⁻¹e|``.
+the lines ``p × q`` (RANSAC over pairs, then least squares by SVD over the inliers, refined by
+the reflections' pixel distances from their lines: :mod:`reflectdepth.plane_refine`) and
+``n = K⁻¹e / |K⁻¹e|``; :func:`choose_normal` fuses a normal that passes its checks with the
+pose net's as a prior.
 For a level camera ``e`` is at infinity straight down (vertical lines); a pitch makes the
 lines meet at a finite point ``f·cot|pitch|`` below (looking down) or above (looking up)
 the principal point; a roll turns them.
@@ -33,6 +36,8 @@ from typing import Any
 
 import cv2
 import numpy as np
+
+from reflectdepth.plane_refine import epipolar_offsets, refine_normal
 
 __all__ = [
     "MAX_ABOVE_HORIZON",
@@ -64,11 +69,15 @@ class PlaneEstimate:
             than ``min_inliers`` correspondences agree.
         matches: correspondences found.
         inliers: correspondences within the threshold of the final epipole.
+        p, q: ``(inliers, 2)`` those correspondences' pixels (scene point, reflection), for
+            :func:`choose_normal`'s fusion with the pose net's normal; ``None`` = not kept.
     """
 
     normal: np.ndarray | None
     matches: int
     inliers: int
+    p: np.ndarray | None = None
+    q: np.ndarray | None = None
 
 
 def normal_angle_deg(a: np.ndarray, b: np.ndarray) -> float:
@@ -80,10 +89,7 @@ def normal_angle_deg(a: np.ndarray, b: np.ndarray) -> float:
 def _offsets(e: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Pixel distance of each ``q`` from the line through ``p`` and the epipole ``e`` (3,)
     (homogeneous; ``e_z = 0`` is a direction)."""
-    toward = e[:2][None, :] - p * e[2]  # direction p -> e (scaled), also for e at infinity
-    step = q - p
-    cross = np.abs(toward[:, 0] * step[:, 1] - toward[:, 1] * step[:, 0])
-    return cross / np.maximum(np.linalg.norm(toward, axis=1), 1e-12)
+    return np.abs(epipolar_offsets(e, p, q))
 
 
 def _fit(lines: np.ndarray, K_inv: np.ndarray) -> np.ndarray:
@@ -103,6 +109,7 @@ def normal_from_correspondences(
     iterations: int = 300,
     max_tilt_deg: float = 30.0,
     seed: int = 0,
+    refit: str = "geometric",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Plane normal from reflection correspondences, robustly.
 
@@ -114,12 +121,18 @@ def normal_from_correspondences(
         iterations: RANSAC samples (pairs of correspondences).
         max_tilt_deg: hypotheses tilted further than this from level are rejected.
         seed: RANSAC's random generator seed (deterministic result).
+        refit: how the normal is refitted to all inliers: ``"geometric"`` (the algebraic
+            fit, then the pixel distances of the reflections from their epipolar lines
+            minimised, :func:`~reflectdepth.plane_refine.refine_normal`) or
+            ``"algebraic"`` (the least-squares common point of the lines only).
 
     Returns:
         ``(normal (3,), inliers (N,) bool)``; the normal (camera → water, ``n_y > 0``) is
         refitted to all inliers (unless the refit tilts beyond ``max_tilt_deg``). With fewer
         than 2 correspondences, the level normal and the inliers of it.
     """
+    if refit not in ("geometric", "algebraic"):
+        raise ValueError(f"refit must be 'geometric' or 'algebraic', got {refit!r}")
     p = np.asarray(p, np.float64).reshape(-1, 2)
     q = np.asarray(q, np.float64).reshape(-1, 2)
     K = np.asarray(K, np.float64)
@@ -149,9 +162,11 @@ def normal_from_correspondences(
     if votes[first] > best_in.sum():
         best, best_in = normals[first], counts[first]
     if best_in.sum() >= 2:
-        refit = _fit(lines[best_in], K_inv)
-        if normal_angle_deg(refit, LEVEL) <= max_tilt_deg:
-            best = refit
+        fitted = _fit(lines[best_in], K_inv)
+        if refit == "geometric":
+            fitted = refine_normal(fitted, p[best_in], q[best_in], K)
+        if normal_angle_deg(fitted, LEVEL) <= max_tilt_deg:
+            best = fitted
             best_in = _offsets(K @ best, p, q) < threshold_px
     return best, best_in
 
@@ -290,7 +305,9 @@ def estimate_plane_normal(
         return PlaneEstimate(None, len(p), 0)
     normal, inliers = normal_from_correspondences(p, q, K, threshold_px=threshold_px)
     count = int(inliers.sum())
-    return PlaneEstimate(normal if count >= min_inliers else None, len(p), count)
+    if count < min_inliers:
+        return PlaneEstimate(None, len(p), count)
+    return PlaneEstimate(normal, len(p), count, p[inliers], q[inliers])
 
 
 # --------------------------------------------------------------------------------------------
@@ -423,11 +440,22 @@ def check_plane_normal(
     return PlaneCheck(roll, above, angle, tuple(reasons))
 
 
+# The pose net's normal as a prior of the reflection's (plane_refine.refine_normal, maximum a
+# posteriori): its standard deviation per axis (deg) and the keypoints' noise (px), chosen on
+# OUR scenes only (findings §19: sel_v1, sel_v2, pl_v2b under five inputs, 990 photos at
+# 512x256, mean error against the GT plane 0.606 deg with the algebraic refit, 0.552 with
+# the geometric one, 0.493 with this prior); None = the reflection's normal alone.
+PRIOR_DEG: float | None = 3.0
+PRIOR_NOISE_PX = 0.5
+
+
 def choose_normal(
     estimate: PlaneEstimate, mask: np.ndarray, K: np.ndarray, network: np.ndarray
 ) -> tuple[np.ndarray | None, list[str], dict[str, Any] | None]:
     """Whether a photo takes the reflection's normal: ``(normal or None, check lines,
-    rejected estimate or None)``.
+    rejected estimate or None)``. A normal that passes is fused with the pose net's
+    (``network``) as a prior of :data:`PRIOR_DEG` where ``estimate`` keeps its inliers: the
+    lines pin down the roll, the prior helps the pitch that near-level photos leave weak.
 
     ``estimate`` from :func:`estimate_plane_normal`; ``mask`` ``bool (H, W)``, ``K`` (3, 3)
     and the pose net's ``network`` normal (3,) for :func:`check_plane_normal`. ``None``
@@ -449,4 +477,10 @@ def choose_normal(
             "disagreement_deg": check.disagreement_deg,
         }
         return None, [f"reflection rejected: {r}" for r in check.reasons], rejected
-    return estimate.normal, [], None
+    if PRIOR_DEG is None or estimate.p is None or estimate.q is None:
+        return estimate.normal, [], None
+    fused = refine_normal(
+        estimate.normal, estimate.p, estimate.q, K, prior=np.asarray(network, np.float64),
+        prior_deg=PRIOR_DEG, noise_px=PRIOR_NOISE_PX,
+    )  # fmt: skip
+    return fused, [], None
