@@ -113,5 +113,21 @@ def intrinsics_spec(args: argparse.Namespace) -> IntrinsicsSpec | None:
     return load_intrinsics(args.intrinsics) if args.intrinsics else None
 
 
+def add_refine_args(p: argparse.ArgumentParser, text: str) -> None:
+    """``--refine STEPS`` (help ``text``) and ``--refine-lr``."""
+    p.add_argument("--refine", type=int, default=0, metavar="STEPS", help=text)
+    p.add_argument(
+        "--refine-lr", type=float, default=None,
+        help="refinement Adam learning rate (default: 1e-5)",
+    )  # fmt: skip
+
+
+def check_refine_args(args: argparse.Namespace) -> None:
+    """``--refine`` >= 0 and ``--refine-lr`` positive, before any work starts."""
+    if args.refine < 0:
+        raise UserError(f"--refine must be >= 0, got {args.refine}")
+    check_positive("--refine-lr", args.refine_lr)
+
+
 def command_line() -> str:
     return " ".join(["reflectdepth", *sys.argv[1:]]) if sys.argv else "reflectdepth"

@@ -11,7 +11,9 @@ from reflectdepth.cli.common import (
     PREDICT_CHOICES,
     add_intrinsics_args,
     add_model_args,
+    add_refine_args,
     check_positive,
+    check_refine_args,
     intrinsics_spec,
     model_kwargs,
 )
@@ -62,16 +64,7 @@ def add_predict(sub: argparse._SubParsersAction) -> None:
         "--no-exif", action="store_true",
         help="ignore the EXIF 35 mm focal length (used when neither --fov nor --intrinsics)",
     )  # fmt: skip
-    p.add_argument(
-        "--refine", type=int, default=0, metavar="STEPS",
-        help="test-time refinement steps on each image (self-supervised; e.g. 200)",
-    )  # fmt: skip
-    p.add_argument(
-        "--refine-lr",
-        type=float,
-        default=None,
-        help="refinement Adam learning rate (default: 1e-5)",
-    )
+    add_refine_args(p, "test-time refinement steps on each image (self-supervised; e.g. 200)")
     p.add_argument("--ply-stride", type=int, default=1, help="keep every N-th row/column in PLY")
     p.add_argument(
         "--outputs", default=None, metavar="LIST",
@@ -152,9 +145,7 @@ def _run_predict(args: argparse.Namespace) -> int:
         if getattr(args, flag) is not None and not videos:
             raise UserError(f"--{flag.replace('_', '-')} is for videos")
     check_positive("--camera-height", args.camera_height)
-    if args.refine < 0:
-        raise UserError(f"--refine must be >= 0, got {args.refine}")
-    check_positive("--refine-lr", args.refine_lr)
+    check_refine_args(args)
     if args.ply_stride < 1:
         raise UserError(f"--ply-stride must be >= 1, got {args.ply_stride}")
     spec = intrinsics_spec(args)

@@ -8,7 +8,9 @@ from pathlib import Path
 
 from reflectdepth.cli.common import (
     add_model_args,
+    add_refine_args,
     check_positive,
+    check_refine_args,
     command_line,
     model_kwargs,
     parse_size,
@@ -40,16 +42,7 @@ def add_evaluate(sub: argparse._SubParsersAction) -> None:
         "GT plane (predicted normals); an empty cell where a region has no pixel",
     )  # fmt: skip
     p.add_argument("--limit", type=int, default=None, help="evaluate the first N images only")
-    p.add_argument(
-        "--refine", type=int, default=0, metavar="STEPS",
-        help="test-time refinement steps on every image (slow; compare with and without)",
-    )  # fmt: skip
-    p.add_argument(
-        "--refine-lr",
-        type=float,
-        default=None,
-        help="refinement Adam learning rate (default: 1e-5)",
-    )
+    add_refine_args(p, "test-time refinement steps on every image (slow; compare with and without)")
     p.add_argument(
         "--baseline", choices=["constant", "constant-plane", "photometric-level"], default=None,
         help="evaluate a baseline instead of a model: constant depth everywhere, or (with "
@@ -73,11 +66,9 @@ def _run_evaluate(args: argparse.Namespace) -> int:
         raise UserError(f"--data {args.data}: dataset folder not found")
     if args.limit is not None and args.limit < 1:
         raise UserError(f"--limit must be >= 1, got {args.limit}")
-    if args.refine < 0:
-        raise UserError(f"--refine must be >= 0, got {args.refine}")
+    check_refine_args(args)
     if args.refine and args.baseline:
         raise UserError("--refine needs a model, not --baseline")
-    check_positive("--refine-lr", args.refine_lr)
     check_positive("--baseline-depth", args.baseline_depth)
     if args.per_image and Path(args.per_image).is_dir():
         raise UserError(f"--per-image {args.per_image}: is a folder, expected a CSV file name")
