@@ -328,7 +328,8 @@ class AdaptConfig(CommonConfig):
     plane_weight: float = 1.0
     plane_lr: float | None = None  # the pose net's learning rate (None = lr)
     # the pose net's term on every plane_every-th step only (its ResNet18 forward and
-    # backward is ~0.7 s of a step's ~1.1 s on two cores): more depth steps in the budget
+    # backward is ~0.7 s of a step's ~1.1 s on two cores): more depth steps in the budget,
+    # which did not pay on the pool (findings §19 (a)), so 1 = every step
     plane_every: int = 1
     # re-estimate the segmentation net's BatchNorm statistics on the photos before they are
     # prepared (AdaBN, reflectdepth.training.adapt_batchnorm): the masks adapt learns from and the
