@@ -13,7 +13,7 @@ and can fuse the pose net's normal as a Gaussian prior (maximum a posteriori). V
 Two measurements on our synthetic scenes (their labels are ours to use), shipped model, the
 photos whose reflection normal passes the plausibility checks:
 
-    # the normal's error against the GT plane, per set and input (5 inputs)
+    # the normal's error against the GT plane, per set and input (5 inputs), and (c)
     python research/plane_refinement.py planes --data /tmp/sel_v1 /tmp/sel_v2 /tmp/pl_v2b
     # evaluate (--split all) with the algebraic and the geometric refit
     python research/plane_refinement.py evaluate --data /tmp/sel_v1 /tmp/sel_v2 /tmp/pl_v2b
@@ -48,6 +48,24 @@ def variants(K, p, q, start, pose):
     }
 
 
+def gated_map(K, p, q, pose, gate_px: float):
+    """Findings §19 (c), for a photo that falls back: the matches within ``gate_px`` of the
+    pose net's own epipolar lines, fused with its normal by the MAP of (b) (3°, 0.5 px);
+    ``None`` without such a match."""
+    from reflectdepth.plane_refine import _gauss_newton, geometric_residuals
+
+    keep = np.abs(geometric_residuals(pose, p, q, K)) < gate_px
+    if not keep.any():
+        return None
+    pk, qk, weight = p[keep], q[keep], 1.0 / np.radians(3.0)
+
+    def posterior(c):
+        c = c / np.linalg.norm(c)
+        return np.concatenate([geometric_residuals(c, pk, qk, K) / 0.5, (c - pose) * weight])
+
+    return _gauss_newton(posterior, pose, 20)
+
+
 def planes(args) -> None:
     from robustness import PERTURBATIONS, _uint8
 
@@ -64,6 +82,7 @@ def planes(args) -> None:
                                        fuse="none")  # fmt: skip
     names = ["V0", "V1", "V2", "V3"]
     every: dict[str, list[float]] = {n: [] for n in names}
+    fallback: dict[float, list[tuple[float, float]]] = {2.0: [], 4.0: []}
     print("| set | input | photos | " + " | ".join(f"{n} mean / p90 (deg)" for n in names) + " |")
     print("|---|---|---|" + "---|" * len(names))
     for data in args.data:
@@ -77,11 +96,20 @@ def planes(args) -> None:
                 K, pose = np.asarray(pred.K, np.float64), np.asarray(pred.normal, np.float64)
                 gt = s["plane_normal"].numpy().astype(np.float64)
                 p, q = reflection_correspondences(rgb, pred.mask)
-                if len(p) < 4:
+                passed = False
+                if len(p) >= 4:
+                    start, inliers = normal_from_correspondences(p, q, K, refit="algebraic")
+                    passed = (
+                        inliers.sum() >= 4 and check_plane_normal(start, pred.mask, K, pose).passed
+                    )
+                if not passed:  # the pose net's normal is used: not refined; (c) instead
+                    for gate in (2.0, 4.0):
+                        found = gated_map(K, p, q, pose, gate) if len(p) else None
+                        if found is not None:
+                            fallback[gate].append(
+                                (normal_angle_deg(pose, gt), normal_angle_deg(found, gt))
+                            )
                     continue
-                start, inliers = normal_from_correspondences(p, q, K, refit="algebraic")
-                if inliers.sum() < 4 or not check_plane_normal(start, pred.mask, K, pose).passed:
-                    continue  # the pose net's normal is used: not refined
                 for n, normal in variants(K, p[inliers], q[inliers], start, pose).items():
                     errors[n].append(normal_angle_deg(normal, gt))
             for n in names:
@@ -92,6 +120,12 @@ def planes(args) -> None:
     cells = " | ".join(f"**{np.mean(e):.3f}** / {np.percentile(e, 90):.2f} (median "
                        f"{np.median(e):.3f})" for e in every.values())  # fmt: skip
     print(f"| all | | {len(every['V0'])} | {cells} |")
+    print("\n| (c) fallback photos: gate | photos with a match | pose net mean ° "
+          "| gated MAP mean ° | MAP worse |\n|---|---|---|---|---|")  # fmt: skip
+    for gate, pairs in fallback.items():
+        a = np.array(pairs).reshape(-1, 2)
+        print(f"| {gate:g} px | {len(a)} | {a[:, 0].mean():.3f} | {a[:, 1].mean():.3f} | "
+              f"{int((a[:, 1] > a[:, 0]).sum())} |")  # fmt: skip
 
 
 def evaluate_ab(args) -> None:
