@@ -118,6 +118,11 @@ def test_cache_exports_once_per_weights_version(tiny_model, cache, monkeypatch):
     assert np.array_equal(cold.depth, warm.depth) and np.array_equal(cold.normal, warm.normal)
     with pytest.raises(UserError, match="refine"):
         lean.LeanPredictor(first).predict(image, refine_steps=2)
+    # the options are checked as the torch Predictor checks them (predict_options)
+    with pytest.raises(UserError, match="level must be one of network, photometric, stereo"):
+        lean.LeanPredictor(first, level="sweep")
+    with pytest.raises(UserError, match=r"threshold must be in \(0, 1\)"):
+        lean.LeanPredictor(first, threshold=1.0)
 
 
 def test_predict_runtime_onnx_runs_without_torch(tiny_model, cache, scene, tmp_path):

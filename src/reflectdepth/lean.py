@@ -236,19 +236,13 @@ class LeanPredictor:
             "plane": plane, "level": level, "fuse": fuse, "depth_slope": depth_slope
         }  # fmt: skip
         trained = bundle_defaults(self.config, options)
-        for name, choices in (("plane", PLANE_SOURCES), ("level", LEVEL_SOURCES),
-                              ("fuse", FUSE_SOURCES)):  # fmt: skip
-            if options[name] not in choices:
-                raise UserError(
-                    f"{name} must be one of {', '.join(choices)}, got {options[name]!r}"
-                )
-        self.plane, self.level, self.fuse = options["plane"], options["level"], options["fuse"]
+        self.plane = predict_options.one_of("plane", options["plane"], PLANE_SOURCES)
+        self.level = predict_options.one_of("level", options["level"], LEVEL_SOURCES)
+        self.fuse = predict_options.one_of("fuse", options["fuse"], FUSE_SOURCES)
         self.depth_slope = predict_options.check_depth_slope(options["depth_slope"])
         if threshold is None:
             threshold = DEFAULT_THRESHOLD if trained is None else trained
-        if not 0.0 < threshold < 1.0:
-            raise UserError(f"threshold must be in (0, 1), got {threshold}")
-        self.threshold = float(threshold)
+        self.threshold = predict_options.check_threshold(threshold)
         if network_size is None and self.config.get("input_size"):
             network_size = tuple(int(v) for v in self.config["input_size"])
         if network_size is not None:

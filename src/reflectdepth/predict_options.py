@@ -67,6 +67,20 @@ def bundle_defaults(config: Mapping[str, Any], options: MutableMapping[str, Any]
     return None if threshold is None else float(threshold)
 
 
+def one_of(name: str, value: str, choices: tuple[str, ...]) -> str:
+    """``value`` when it is one of ``choices``, else a :class:`UserError` naming the option."""
+    if value not in choices:
+        raise UserError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
+    return value
+
+
+def check_threshold(threshold: float) -> float:
+    """The water threshold as a float; :class:`UserError` unless it is in (0, 1)."""
+    if not 0.0 < threshold < 1.0:
+        raise UserError(f"threshold must be in (0, 1), got {threshold}")
+    return float(threshold)
+
+
 def check_depth_slope(slope: Any) -> float:
     """``depth_slope`` as a float; :class:`UserError` unless it is finite and in (0, 3]."""
     try:

@@ -53,19 +53,14 @@ from reflectdepth.predict_options import (
     REFINE_OBJECTIVES,
     RUNTIMES,
     bundle_defaults,
+    check_threshold,
+    one_of,
     resolve_device,
     resolve_precision,
 )
 from reflectdepth.prediction import Prediction
 
 PathLike = str | os.PathLike
-
-
-def _one_of(name: str, value: str, choices: tuple[str, ...]) -> str:
-    """``value`` when it is one of ``choices``, else a :class:`UserError` naming the option."""
-    if value not in choices:
-        raise UserError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
-    return value
 
 
 def default_weights_path() -> Path:
@@ -158,15 +153,14 @@ class Predictor:
         if network_size is not None:
             network_size = (int(network_size[0]), int(network_size[1]))
             predict_steps.check_size(*network_size, "network size")
-        if not 0.0 < threshold < 1.0:
-            raise UserError(f"threshold must be in (0, 1), got {threshold}")
+        threshold = check_threshold(threshold)
         self.device = resolve_device(device)
         self.depth_net = networks["depth"].to(self.device).eval()
         self.pose_net = networks["pose"].to(self.device).eval()
         seg = networks.get("segmentation")
         self.seg_net = None if seg is None else seg.to(self.device).eval()
         self.network_size = network_size
-        self.threshold = float(threshold)
+        self.threshold = threshold
         self.config = dict(config or {})
         self.source = [str(s) for s in source]
         if runtime not in RUNTIMES:
@@ -178,10 +172,10 @@ class Predictor:
                 f"(fp16 on CUDA only), got {precision!r} on {self.device}"
             )
         self.runtime, self.precision = runtime, precision
-        self.plane = _one_of("plane", plane, PLANE_SOURCES)
-        self.level = _one_of("level", level, LEVEL_SOURCES)
-        self.refine = _one_of("refine", refine, REFINE_OBJECTIVES)
-        self.fuse = _one_of("fuse", fuse, FUSE_SOURCES)
+        self.plane = one_of("plane", plane, PLANE_SOURCES)
+        self.level = one_of("level", level, LEVEL_SOURCES)
+        self.refine = one_of("refine", refine, REFINE_OBJECTIVES)
+        self.fuse = one_of("fuse", fuse, FUSE_SOURCES)
         self.depth_slope = predict_options.check_depth_slope(depth_slope)
         self.channels_last, self.compile = bool(channels_last), bool(compile)
         self._infer = self._inference_networks()
