@@ -52,18 +52,12 @@ def gated_map(K, p, q, pose, gate_px: float):
     """Findings §19 (c), for a photo that falls back: the matches within ``gate_px`` of the
     pose net's own epipolar lines, fused with its normal by the MAP of (b) (3°, 0.5 px);
     ``None`` without such a match."""
-    from reflectdepth.plane_refine import _gauss_newton, geometric_residuals
+    from reflectdepth.plane_refine import geometric_residuals, map_normal
 
     keep = np.abs(geometric_residuals(pose, p, q, K)) < gate_px
     if not keep.any():
         return None
-    pk, qk, weight = p[keep], q[keep], 1.0 / np.radians(3.0)
-
-    def posterior(c):
-        c = c / np.linalg.norm(c)
-        return np.concatenate([geometric_residuals(c, pk, qk, K) / 0.5, (c - pose) * weight])
-
-    return _gauss_newton(posterior, pose, 20)
+    return map_normal(pose, p[keep], q[keep], K, pose, prior_deg=3.0, noise_px=0.5)
 
 
 def planes(args) -> None:

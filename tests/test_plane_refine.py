@@ -99,3 +99,17 @@ def test_choose_normal_fuses_a_passing_reflection_normal_with_the_pose_nets(monk
     np.testing.assert_array_equal(alone, geometric)
     monkeypatch.setattr(reflection_plane, "PRIOR_DEG", None)
     np.testing.assert_array_equal(choose_normal(estimate, mask, K, network)[0], geometric)
+
+
+def test_map_normal_takes_any_number_of_lines():
+    from reflectdepth.plane_refine import map_normal
+
+    n = tilted_normal(-4.0, 1.5)
+    p, q = mirror_pairs(n, 2.0, 10, seed=7)
+    prior = tilted_normal(-2.0, 0.0)
+    one = map_normal(prior, p[:1], q[:1], K, prior, prior_deg=30.0, noise_px=0.5)
+    assert abs(geometric_residuals(one, p[:1], q[:1], K)[0]) < 0.05  # a vague prior: on the line
+    sharp = map_normal(prior, p[:1], q[:1], K, prior, prior_deg=1e-4, noise_px=0.5)
+    assert angle_deg(sharp, prior) < 1e-3
+    none = map_normal(prior, p[:0], q[:0], K, prior)
+    assert angle_deg(none, prior) < 1e-9 and none[1] > 0

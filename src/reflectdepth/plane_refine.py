@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["epipolar_offsets", "geometric_residuals", "refine_normal"]
+__all__ = ["epipolar_offsets", "geometric_residuals", "map_normal", "refine_normal"]
 
 
 def epipolar_offsets(e: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -121,14 +121,38 @@ def refine_normal(
         if prior is not None:
             r = geometric_residuals(n, p, q, K)
             sigma = noise_px or max(min_noise_px, float(np.sqrt(r @ r / (len(r) - 2))))
-            m = np.asarray(prior, np.float64)
-            m = m / np.linalg.norm(m)
-            m = m if m @ n > 0 else -m
-            weight = 1.0 / np.radians(prior_deg)
+            n = map_normal(n, p, q, K, prior, prior_deg=prior_deg, noise_px=sigma,
+                           iterations=iterations)  # fmt: skip
+    return n if n[1] > 0 else -n
 
-            def posterior(c: np.ndarray) -> np.ndarray:
-                c = c / np.linalg.norm(c)
-                return np.concatenate([geometric_residuals(c, p, q, K) / sigma, (c - m) * weight])
 
-            n = _gauss_newton(posterior, n, iterations)
+def map_normal(
+    normal: np.ndarray,
+    p: np.ndarray,
+    q: np.ndarray,
+    K: np.ndarray,
+    prior: np.ndarray,
+    *,
+    prior_deg: float = 3.0,
+    noise_px: float = 0.5,
+    iterations: int = 20,
+) -> np.ndarray:
+    """The maximum a posteriori normal of the module docstring, from ``normal`` (3,) without
+    a geometric fit first: any number of correspondences ``p``, ``q`` (N, 2), each line's
+    pixel distance at ``noise_px``, and ``prior`` (3,) at ``prior_deg`` per axis -> ``(3,)``
+    unit normal with ``n_y > 0``."""
+    p = np.asarray(p, np.float64).reshape(-1, 2)
+    q = np.asarray(q, np.float64).reshape(-1, 2)
+    K = np.asarray(K, np.float64)
+    n = np.asarray(normal, np.float64)  # _gauss_newton normalises it
+    m = np.asarray(prior, np.float64)
+    m = m / np.linalg.norm(m)
+    m = m if m @ n > 0 else -m
+    weight = 1.0 / np.radians(prior_deg)
+
+    def posterior(c: np.ndarray) -> np.ndarray:
+        c = c / np.linalg.norm(c)
+        return np.concatenate([geometric_residuals(c, p, q, K) / noise_px, (c - m) * weight])
+
+    n = _gauss_newton(posterior, n, iterations)
     return n if n[1] > 0 else -n
