@@ -55,6 +55,7 @@ from reflectdepth.predict_options import (
     LEVEL_SOURCES,
     NO_DEFAULT_MODEL,
     PLANE_SOURCES,
+    TTA_MODES,
     bundle_defaults,
 )
 from reflectdepth.prediction import Prediction
@@ -198,8 +199,8 @@ def plane_depth(normal: np.ndarray, distance: float, K: np.ndarray, h: int, w: i
 class LeanPredictor:
     """Image → :class:`Prediction` on onnxruntime (module docstring); one image at a time.
 
-    Build it with :meth:`from_weights`. ``plane``, ``level``, ``fuse`` and ``depth_slope`` as
-    in :class:`~reflectdepth.predictor.Predictor` (``None`` = the bundle's defaults).
+    Build it with :meth:`from_weights`. ``plane``, ``level``, ``fuse``, ``depth_slope`` and
+    ``tta`` as in :class:`~reflectdepth.predictor.Predictor` (``None`` = the bundle's defaults).
     """
 
     runtime = "onnx"
@@ -216,6 +217,7 @@ class LeanPredictor:
         level: str | None = None,
         fuse: str | None = None,
         depth_slope: float | None = None,
+        tta: str | None = None,
         threads: int = 0,
     ) -> None:
         from reflectdepth.runtime import onnx_session
@@ -233,13 +235,14 @@ class LeanPredictor:
             for name, entry in manifest["networks"].items()
         }
         options: dict[str, Any] = {
-            "plane": plane, "level": level, "fuse": fuse, "depth_slope": depth_slope
+            "plane": plane, "level": level, "fuse": fuse, "depth_slope": depth_slope, "tta": tta
         }  # fmt: skip
         trained = bundle_defaults(self.config, options)
         self.plane = predict_options.one_of("plane", options["plane"], PLANE_SOURCES)
         self.level = predict_options.one_of("level", options["level"], LEVEL_SOURCES)
         self.fuse = predict_options.one_of("fuse", options["fuse"], FUSE_SOURCES)
         self.depth_slope = predict_options.check_depth_slope(options["depth_slope"])
+        self.tta = predict_options.one_of("tta", options["tta"], TTA_MODES)
         if threshold is None:
             threshold = DEFAULT_THRESHOLD if trained is None else trained
         self.threshold = predict_options.check_threshold(threshold)
@@ -360,6 +363,12 @@ class LeanPredictor:
 
             estimate = self._worker().submit(estimate_plane_normal, rgb, water, K)
         depth_n = self._run("depth", image=x_n[None], mask=mask_n[None, None])["depth"][0, 0]
+        if self.tta == "flip":
+            flipped = self._run(
+                "depth", image=np.ascontiguousarray(x_n[None, :, :, ::-1]),
+                mask=np.ascontiguousarray(mask_n[None, None, :, ::-1]),
+            )["depth"][0, 0]  # fmt: skip
+            depth_n = 0.5 * (depth_n + flipped[:, ::-1])
         if self.depth_slope != 1.0:
             from reflectdepth.depth_range import with_log_slope
 

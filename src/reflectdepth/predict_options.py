@@ -24,6 +24,12 @@ PLANE_SOURCES = ("network", "reflection")
 LEVEL_SOURCES = ("network", "photometric", "stereo")
 REFINE_OBJECTIVES = ("photometric", "stereo")
 FUSE_SOURCES = ("none", "stereo")
+#: Test-time augmentation of the depth net: ``"flip"`` averages its output with the
+#: un-flipped output on the left-right flipped photo (findings section 20).
+TTA_MODES = ("none", "flip")
+#: ``tta`` of a bundle that names none: chosen on our scenes (findings section 20: on 2 x 60
+#: fresh scenes the dry AbsRel 0.1359 -> 0.1330, entire 0.1007 -> 0.0981).
+DEFAULT_TTA = "flip"
 #: ``precision="auto"``: bf16 where the device has native bf16 (and the torch runtime runs
 #: the networks), else fp32 -- :func:`resolve_precision`.
 AUTO_PRECISION = "auto"
@@ -45,11 +51,11 @@ def default_weights_path() -> Path:
 
 
 def bundle_defaults(config: Mapping[str, Any], options: MutableMapping[str, Any]) -> float | None:
-    """Fill the ``plane``, ``level``, ``refine``, ``fuse`` and ``depth_slope`` entries of
-    ``options`` that are ``None`` or missing from a weights bundle's JSON ``config``: its
-    ``"predict"`` entry, else what the model was trained with (a model trained on the
-    reflection plane or the photometric level uses it; ``depth_slope`` 1). Returns the
-    bundle's water threshold (``None`` = default)."""
+    """Fill the ``plane``, ``level``, ``refine``, ``fuse``, ``depth_slope`` and ``tta``
+    entries of ``options`` that are ``None`` or missing from a weights bundle's JSON
+    ``config``: its ``"predict"`` entry, else what the model was trained with (a model trained
+    on the reflection plane or the photometric level uses it; ``depth_slope`` 1, ``tta``
+    :data:`DEFAULT_TTA`). Returns the bundle's water threshold (``None`` = default)."""
     train = config.get("train_config") or {}
     defaults = config.get("predict") or {}
     if options.get("plane") is None:
@@ -63,6 +69,8 @@ def bundle_defaults(config: Mapping[str, Any], options: MutableMapping[str, Any]
         options["fuse"] = str(defaults.get("fuse", "none"))
     if options.get("depth_slope") is None:
         options["depth_slope"] = float(defaults.get("depth_slope", 1.0))
+    if options.get("tta") is None:
+        options["tta"] = str(defaults.get("tta", DEFAULT_TTA))
     threshold = train.get("seg_threshold", train.get("threshold"))
     return None if threshold is None else float(threshold)
 
@@ -124,7 +132,8 @@ def model_description(
 ) -> dict[str, Any]:
     """The JSON description of a predictor recorded next to outputs: its ``source``,
     ``network_size``, ``threshold``, ``runtime``, ``precision``, ``plane``, ``level``,
-    ``fuse`` and ``depth_slope`` attributes, the ``networks``' configs and the ``device``."""
+    ``fuse``, ``depth_slope`` and ``tta`` attributes, the ``networks``' configs and the
+    ``device``."""
     size = predictor.network_size
     return {
         "weights": predictor.source,
@@ -135,6 +144,7 @@ def model_description(
         **{key: getattr(predictor, key) for key in ("runtime", "precision", "plane", "level")},
         "fuse": predictor.fuse,
         "depth_slope": predictor.depth_slope,
+        "tta": predictor.tta,
     }
 
 

@@ -6,8 +6,9 @@ the paper's inference pipeline (Algorithm 1 without the loss) at a fixed *networ
 1. the image is resized to the network size (bilinear, antialiased, as in training) and ``K``
    with it (:func:`reflectdepth.geometry.scale_intrinsics`);
 2. the segmentation net gives the water probability (threshold 0.5) — or the user's mask;
-3. the depth net predicts the depth of ``I_real``; the pose net reads ``(I_real, I_flip)`` and
-   gives the mirror pose and the water plane ``n·X = d``;
+3. the depth net predicts the depth of ``I_real`` (with ``tta="flip"``, the default of a
+   bundle, averaged with its un-flipped depth of the left-right flipped photo); the pose net
+   reads ``(I_real, I_flip)`` and gives the mirror pose and the water plane ``n·X = d``;
 4. the network depth is resized bilinearly to the INPUT resolution (as in the paper's
    evaluation), and water pixels get the depth of the plane computed at the input resolution
    with the input ``K`` (:func:`reflectdepth.geometry.plane_depth`), clipped to the depth
@@ -52,6 +53,7 @@ from reflectdepth.predict_options import (
     PRECISIONS,
     REFINE_OBJECTIVES,
     RUNTIMES,
+    TTA_MODES,
     bundle_defaults,
     check_threshold,
     one_of,
@@ -120,6 +122,9 @@ class Predictor:
             (:func:`~reflectdepth.depth_range.with_log_slope`); 1 (the default) leaves it.
             A bundle's ``"predict"`` entry may give one (``adapt`` trains its photos' range
             into the network instead: its bundles keep 1).
+        tta: ``"flip"`` averages the depth net's output with its un-flipped output on the
+            left-right flipped input (image and mask; one more depth forward); ``"none"`` runs
+            it once. Bundles default to :data:`~reflectdepth.predict_options.DEFAULT_TTA`.
 
     The defaults of precision, channels-last and compile are the measured winners of
     ``reflectdepth bench`` on CPU (BENCHMARKS.md, "Performance" sections).
@@ -143,6 +148,7 @@ class Predictor:
         refine: str = "photometric",
         fuse: str = "none",
         depth_slope: float = 1.0,
+        tta: str = "none",
     ) -> None:
         missing = [name for name in ("depth", "pose") if name not in networks]
         if missing:
@@ -177,6 +183,7 @@ class Predictor:
         self.refine = one_of("refine", refine, REFINE_OBJECTIVES)
         self.fuse = one_of("fuse", fuse, FUSE_SOURCES)
         self.depth_slope = predict_options.check_depth_slope(depth_slope)
+        self.tta = one_of("tta", tta, TTA_MODES)
         self.channels_last, self.compile = bool(channels_last), bool(compile)
         self._infer = self._inference_networks()
 
@@ -403,10 +410,14 @@ class Predictor:
         K_n: torch.Tensor,
         mask_n: torch.Tensor,
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """Network depth ``(B, 1, h, w)`` and the pose dict, as in training."""
+        """Network depth ``(B, 1, h, w)`` (flip-averaged with ``tta="flip"``) and the pose
+        dict, as in training."""
         x_n, mask_n = self._format(x_n), self._format(mask_n)
         with self._autocast():
             depth = depth_net(x_n, mask_n).depth.float()
+            if self.tta == "flip":
+                flipped = depth_net(x_n.flip(-1), mask_n.flip(-1)).depth.float()
+                depth = 0.5 * (depth + flipped.flip(-1))
             real = x_n * (1.0 - mask_n)
             virtual = geometry.flip_vertical(x_n, K_n)
             return depth, pose_net(real, virtual)

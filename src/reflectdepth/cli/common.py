@@ -76,10 +76,17 @@ def add_model_args(p: argparse.ArgumentParser, precision: str = "fp32") -> None:
         "reflections, folder_slope in its summary.json, and trains with it); default: the "
         "model's (the shipped model: 1)",
     )  # fmt: skip
+    p.add_argument(
+        "--tta", choices=["none", "flip"], default=None,
+        help="test-time augmentation of the depth net: flip averages its depth with that of "
+        "the left-right flipped photo (one more depth forward, ~15 %% of a photo's time; "
+        "dry AbsRel about 2 %% lower on our scenes); none runs it once (the paper); "
+        "default: the model's (flip unless its bundle says otherwise)",
+    )  # fmt: skip
 
 
 #: The prediction options the shared arguments above give (None = the model's default).
-PREDICT_CHOICES = ("plane", "level", "fuse", "depth_slope")
+PREDICT_CHOICES = ("plane", "level", "fuse", "depth_slope", "tta")
 
 
 def model_kwargs(args: argparse.Namespace) -> dict:
