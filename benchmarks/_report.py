@@ -172,6 +172,7 @@ def matmul_seconds(repeats: int = 5) -> float:
     return statistics.median(times)
 
 
-PAPER_INFERENCE = ["--plane", "network", "--level", "network", "--fuse", "none"]
+PAPER_INFERENCE = ["--plane", "network", "--level", "network", "--fuse", "none", "--tta", "none"]
 """``predict`` options of the paper's inference (the pose net's plane and the network's own
-level, no stereo fusion), for the benchmarks that time it beside the defaults."""
+level, no stereo fusion, one depth pass), for the benchmarks that time it beside the
+defaults."""

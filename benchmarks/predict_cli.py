@@ -14,8 +14,8 @@ runs, so the ratios hold on a drifting machine.
 
 Cases: ``--runtime onnx`` (torch-free; what the default ``auto`` runs on a CPU without
 native bf16) and ``--runtime torch``, each with the default outputs and with ``--outputs
-depth``, and the onnx runtime with the paper's inference (``--plane network --level network
---fuse none``).
+depth``, the onnx runtime with one depth pass (``--tta none``), and the onnx runtime with
+the paper's inference (``--plane network --level network --fuse none --tta none``).
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ import _report  # noqa: E402
 CASES = {
     "onnx (default): default outputs": ["--runtime", "onnx"],
     "onnx (default): --outputs depth": ["--runtime", "onnx", "--outputs", "depth"],
+    "onnx, --tta none: default outputs": ["--runtime", "onnx", "--tta", "none"],
     "onnx, paper inference: default outputs": ["--runtime", "onnx", *_report.PAPER_INFERENCE],
     "onnx, paper inference: --outputs depth": [
         "--runtime",

@@ -98,6 +98,26 @@ def batch_inputs(
 # the plane normal
 
 
+def to_network_size(
+    x: torch.Tensor, K: torch.Tensor, user_mask: torch.Tensor | None, size: tuple[int, int]
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """Images ``x`` (B, 3, H, W) in [0, 1] resized to the network ``size`` (W, H) (bilinear,
+    antialiased, as training does), their ``K`` (B, 3, 3) with them and the user's mask
+    (B, 1, H, W; nearest); unchanged at that size already."""
+    h, w = x.shape[-2:]
+    net_w, net_h = size
+    if (net_w, net_h) == (w, h):
+        return x, K, user_mask
+    x_n = F.interpolate(
+        x, size=(net_h, net_w), mode="bilinear", align_corners=False, antialias=True
+    ).clamp(0.0, 1.0)
+    K_n = geometry.scale_intrinsics(K, net_w / w, net_h / h)
+    mask_n = None
+    if user_mask is not None:
+        mask_n = F.interpolate(user_mask, size=(net_h, net_w), mode="nearest-exact")
+    return x_n, K_n, mask_n
+
+
 def network_checks(normal: torch.Tensor, mask: torch.Tensor, K: torch.Tensor) -> list[str]:
     """:attr:`Prediction.plane_checks` lines for the pose net's ``normal`` (3,) of a photo
     with water ``mask`` (H, W) and ``K`` (3, 3): its roll and horizon checks (it is used
@@ -217,6 +237,38 @@ def photometric_level_factors(
     level = found.level * distance.float()
     factors = level_factors(depth_n.float(), mask_n.float(), level, found.supports())
     return factors[:, None, None, None].to(depth_n)
+
+
+def level_factors(
+    level: str,
+    depth_n: torch.Tensor,
+    x_n: torch.Tensor,
+    K_n: torch.Tensor,
+    mask: torch.Tensor,
+    normal: torch.Tensor,
+    distance: torch.Tensor,
+    stereo: Sequence[np.ndarray | None],
+    config: Mapping[str, Any],
+) -> tuple[torch.Tensor, list[str]]:
+    """The level step of ``level`` ``"stereo"`` or ``"photometric"``: per image the factor
+    ``(B, 1, 1, 1)`` for the network depth ``depth_n`` (B, 1, h, w) and the level each image
+    took. ``"stereo"`` takes the stereo depth's level where :func:`stereo_level_factors` finds
+    one, the photometric level (:func:`photometric_level_factors`, through ``normal`` (B, 3)
+    at ``distance`` (B,), the input-size water ``mask`` (B, 1, H, W) area-resized to network
+    size) elsewhere."""
+    b = depth_n.shape[0]
+    factors = torch.ones_like(depth_n[:, :1, :1, :1])
+    levels = [level] * b
+    sweep = list(range(b))  # the images that take the photometric level
+    if level == "stereo":
+        sweep = stereo_level_factors(depth_n, tuple(mask.shape[-2:]), stereo, factors, levels)
+    if sweep:
+        mask_small = F.interpolate(mask.float(), size=x_n.shape[-2:], mode="area")
+        factors[sweep] = photometric_level_factors(
+            x_n[sweep], mask_small[sweep] > 0.5, K_n[sweep], normal[sweep], distance[sweep],
+            depth_n[sweep], config,
+        )  # fmt: skip
+    return factors, levels
 
 
 def apply_depth_slope(depth_n: torch.Tensor, mask_n: torch.Tensor, slope: float) -> torch.Tensor:

@@ -351,26 +351,12 @@ class Predictor:
 
     # ------------------------------------------------------------------ internals
 
-    def _net_size(self, width: int, height: int) -> tuple[int, int]:
-        return self.network_size if self.network_size is not None else (width, height)
-
     def _to_network(
         self, x: torch.Tensor, K: torch.Tensor, user_mask: torch.Tensor | None
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        """Resize image (bilinear, antialiased, as training does), K and mask (nearest) to the
-        network size."""
         h, w = x.shape[-2:]
-        net_w, net_h = self._net_size(w, h)
-        if (net_w, net_h) == (w, h):
-            return x, K, user_mask
-        x_n = F.interpolate(
-            x, size=(net_h, net_w), mode="bilinear", align_corners=False, antialias=True
-        ).clamp(0.0, 1.0)
-        K_n = geometry.scale_intrinsics(K, net_w / w, net_h / h)
-        mask_n = None
-        if user_mask is not None:
-            mask_n = F.interpolate(user_mask, size=(net_h, net_w), mode="nearest-exact")
-        return x_n, K_n, mask_n
+        size = self.network_size if self.network_size is not None else (w, h)
+        return predict_steps.to_network_size(x, K, user_mask, size)
 
     def _inference_networks(self) -> dict[str, Any]:
         """The callables that run the networks for :meth:`predict` (runtime, format, compile)."""
@@ -466,24 +452,14 @@ class Predictor:
             for i, source in enumerate(sources):
                 if source == "network":
                     checks[i] += predict_steps.network_checks(normal[i], mask[i, 0], K[i])
-            levels = [self.level] * b
-            level_factors = [1.0] * b
+            levels, level_factors = [self.level] * b, [1.0] * b
             stereo: list[np.ndarray | None] = [None] * b
             if self.level == "stereo" or self.fuse == "stereo":
                 stereo = predict_steps.stereo_maps(x, mask, K, normal, distance, sources)
             if self.level in ("photometric", "stereo"):
-                factors = torch.ones_like(depth_n[:, :1, :1, :1])
-                sweep = list(range(b))  # the images that take the photometric level
-                if self.level == "stereo":
-                    sweep = predict_steps.stereo_level_factors(
-                        depth_n, (h, w), stereo, factors, levels
-                    )
-                if sweep:
-                    mask_small = F.interpolate(mask.float(), size=x_n.shape[-2:], mode="area")
-                    factors[sweep] = predict_steps.photometric_level_factors(
-                        x_n[sweep], mask_small[sweep] > 0.5, K_n[sweep], normal[sweep],
-                        distance[sweep], depth_n[sweep], self.config,
-                    )  # fmt: skip
+                factors, levels = predict_steps.level_factors(
+                    self.level, depth_n, x_n, K_n, mask, normal, distance, stereo, self.config
+                )
                 depth_n = depth_n * factors
                 level_factors = [float(f) for f in factors.flatten()]
             depth = F.interpolate(depth_n, size=(h, w), mode="bilinear", align_corners=False)
