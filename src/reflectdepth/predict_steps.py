@@ -94,10 +94,6 @@ def batch_inputs(
     return x, K_t, user
 
 
-# --------------------------------------------------------------------------------------------
-# the plane normal
-
-
 def to_network_size(
     x: torch.Tensor, K: torch.Tensor, user_mask: torch.Tensor | None, size: tuple[int, int]
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
@@ -116,6 +112,10 @@ def to_network_size(
     if user_mask is not None:
         mask_n = F.interpolate(user_mask, size=(net_h, net_w), mode="nearest-exact")
     return x_n, K_n, mask_n
+
+
+# --------------------------------------------------------------------------------------------
+# the plane normal
 
 
 def network_checks(normal: torch.Tensor, mask: torch.Tensor, K: torch.Tensor) -> list[str]:

@@ -79,7 +79,7 @@ def add_model_args(p: argparse.ArgumentParser, precision: str = "fp32") -> None:
     p.add_argument(
         "--tta", choices=["none", "flip"], default=None,
         help="test-time augmentation of the depth net: flip averages its depth with that of "
-        "the left-right flipped photo (one more depth forward, ~15 %% of a photo's time; "
+        "the left-right flipped photo (one more depth forward, ~8 %% of a photo's time; "
         "dry AbsRel about 2 %% lower on our scenes); none runs it once (the paper); "
         "default: the model's (flip unless its bundle says otherwise)",
     )  # fmt: skip

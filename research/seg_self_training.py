@@ -1,0 +1,129 @@
+"""Does self-training the segmentation net on unlabeled photos help, after its BatchNorm
+statistics are taken from them? A simulation on our own scenes (findings section 20 (d)).
+
+``adapt`` re-estimates the segmentation net's BatchNorm statistics on the user's photos
+(AdaBN, findings section 17). Self-training goes one step further: the recalibrated net (the
+*teacher*) labels the photos where it is confident (its left-right flip-averaged
+probability ``>= --hi`` water, ``<= --lo`` dry, the rest ignored), and a copy (the
+*student*, BatchNorm frozen) is trained on those labels with masked binary cross-entropy,
+its input photometrically augmented and flipped (``reflectdepth.data.augment``).
+
+The shift is simulated with a model that has not seen the folder's kind of scene (e.g. the
+session-9 prior, trained on generator 1 only, adapted to generator-2 photos with canals):
+
+    python research/seg_self_training.py --weights /tmp/s18/v1/model.safetensors \
+        --folder /tmp/pl_v2b --data /tmp/sel_v2 /tmp/conf_v2
+
+Prints the pooled precision / recall / F1 (%) of each labelled set, as ``evaluate`` pools
+them at the photo's resolution, for the shipped statistics, AdaBN, and AdaBN + self-training.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
+
+def pseudo_labels(net, images: torch.Tensor, lo: float, hi: float):
+    """Targets ``(N, 1, h, w)`` (1 water, 0 dry) and their weights (1 confident, 0 ignored)
+    from ``net``'s flip-averaged probability on ``images`` ``(N, 3, h, w)``."""
+    with torch.no_grad():
+        probs = []
+        for i in range(0, len(images), 16):
+            x = images[i : i + 16]
+            p = net(x).prob + net(x.flip(-1)).prob.flip(-1)
+            probs.append(0.5 * p)
+        prob = torch.cat(probs)
+    return (prob >= hi).float(), ((prob >= hi) | (prob <= lo)).float()
+
+
+def self_train(net, images, target, weight, steps: int, batch: int, lr: float, seed: int):
+    """The student: a copy of ``net`` trained ``steps`` steps on the confident pixels."""
+    from reflectdepth.data.augment import photometric_augment
+
+    student = copy.deepcopy(net).eval()  # BatchNorm frozen: its statistics are the folder's
+    opt = torch.optim.Adam(student.parameters(), lr=lr)
+    gen = torch.Generator().manual_seed(seed)
+    torch.manual_seed(seed)
+    for _ in range(steps):
+        idx = torch.randint(len(images), (batch,), generator=gen)
+        x = torch.stack([photometric_augment(images[i]) for i in idx])
+        t, w = target[idx], weight[idx]
+        flip = torch.rand(batch, generator=gen) < 0.5
+        x[flip], t[flip], w[flip] = x[flip].flip(-1), t[flip].flip(-1), w[flip].flip(-1)
+        logits = student(x).logits
+        loss = (F.binary_cross_entropy_with_logits(logits, t, reduction="none") * w).sum()
+        loss = loss / w.sum().clamp_min(1.0)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return student.eval()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--weights", action="append", help="model (default: the shipped one)")
+    ap.add_argument("--folder", required=True, help="unlabeled photos (a folder or a set)")
+    ap.add_argument("--data", nargs="+", required=True, help="labelled sets to score")
+    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--batch", type=int, default=8)
+    ap.add_argument("--lr", type=float, default=1e-4)
+    ap.add_argument("--lo", type=float, default=0.2)
+    ap.add_argument("--hi", type=float, default=0.8)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    from mask_hysteresis import pooled, probabilities
+
+    from reflectdepth.data.dataset import WaterSceneDataset
+    from reflectdepth.predictor import Predictor
+    from reflectdepth.training.adapt_batchnorm import folder_batches, recalibrate_batchnorm
+    from reflectdepth.training.adapt_data import find_photos
+
+    torch.set_num_threads(2)
+    predictor = Predictor.from_weights(args.weights, runtime="torch")
+    size = predictor.network_size or (256, 128)
+    paths = [str(p.path) for p in find_photos(args.folder)]
+    sets = {}
+    for data in args.data:
+        ds = WaterSceneDataset(data, split=None)
+        images = torch.stack([ds[i]["image"] for i in range(len(ds))])
+        gt = torch.stack([ds[i]["mask"][0] for i in range(len(ds))]).numpy() > 0.5
+        sets[data] = (images, gt)
+
+    def score(net, label):
+        row = []
+        for data, (images, gt) in sets.items():
+            prob = probabilities(net, images, size)
+            row.append(pooled(prob >= predictor.threshold, gt))
+        mean_f1 = float(np.mean([r[2] for r in row]))
+        cells = " | ".join("{:.2f} / {:.2f} / {:.2f}".format(*r) for r in row)
+        print(f"| {label} | {cells} | **{mean_f1:.2f}** |", flush=True)
+
+    print(f"weights {args.weights or 'shipped'}, folder {args.folder} ({len(paths)} photos)")
+    print("| segmentation net | " + " | ".join(f"{Path(d).name} P / R / F1 %" for d in sets)
+          + " | mean F1 |")  # fmt: skip
+    print("|---|" + "---|" * (len(sets) + 1))
+    net = predictor.seg_net.eval()
+    score(net, "shipped statistics")
+    recalibrate_batchnorm(net, folder_batches(paths, size))
+    score(net, "AdaBN (adapt's)")
+    folder = torch.cat(list(folder_batches(paths, size)))
+    target, weight = pseudo_labels(net, folder, args.lo, args.hi)
+    t0 = time.time()
+    student = self_train(net, folder, target, weight, args.steps, args.batch, args.lr, args.seed)
+    print(f"(self-training: {args.steps} steps in {time.time() - t0:.0f} s; "
+          f"{100 * float(weight.mean()):.1f} % of the folder's pixels confident)")  # fmt: skip
+    score(student, f"AdaBN + self-training ({args.steps} steps)")
+
+
+if __name__ == "__main__":
+    main()
