@@ -189,6 +189,23 @@ def test_plane_weight_0_keeps_the_initial_pose_net(photo_folder, tmp_path):
         assert before and all(torch.equal(before[k].float(), after[k].float()) for k in before)
 
 
+def test_prepare_tta_flip_prepares_the_prior_with_the_flip_average(photo_folder, tmp_path):
+    from reflectdepth.training.adapt import PREPARED_NAME
+    from reflectdepth.training.adapt_data import PreparedPhotos
+
+    priors = {}
+    for tta in ("none", "flip"):
+        run = tmp_path / tta
+        overrides = ["max_steps=1", "batch_size=2", f"prepare_tta={tta}"]
+        adapt(photo_folder, run, progress=False, overrides=overrides)
+        priors[tta] = PreparedPhotos.load(run / PREPARED_NAME).tensors["prior"]
+    assert priors["none"].shape == priors["flip"].shape
+    assert not torch.equal(priors["none"], priors["flip"])
+    # the flip average is a mean of two depth maps of one level: the same order of magnitude
+    ratio = (priors["flip"] / priors["none"].clamp_min(1e-6))[priors["none"] > 0]
+    assert 0.5 < float(ratio.median()) < 2.0
+
+
 def test_plane_every_trains_the_pose_net_on_those_steps_only(photo_folder, tmp_path):
     common = ["batch_size=2", "seg_batchnorm=false", "prior_slope=0.5"]
     once = adapt(photo_folder, tmp_path / "once", progress=False,
@@ -385,6 +402,7 @@ def test_adapt_rejects_bad_options_before_any_work(photo_folder, tmp_path, capsy
         ["prior_slope=0"],
         ["seg_batchnorm_min_photos=1"],
         ["prior_slope_photo=2"],
+        ["prepare_tta=rotate"],
         ["bogus=1"],
     ):
         assert cli.main(["adapt", str(photo_folder), "--out", str(run), *extra]) == 1

@@ -339,6 +339,10 @@ class AdaptConfig(CommonConfig):
     # subsets of a folder, segmentation F1 on other scenes, 98.09 % with the shipped ones)
     # 2 photos cost 0.6 points, 4-8 photos 0.2, 16 or more nothing (findings §17)
     seg_batchnorm_min_photos: int = 16
+    # the initial model's test-time augmentation while the photos are prepared (their prior
+    # depth): "none" (one pass; what the recipe was chosen with) or "flip" (the flip average
+    # that predict uses since session 18, findings §20 (c))
+    prepare_tta: str = "none"
     smoothness: float = 1e-3
     min_water_fraction: float = 0.01  # photos with less predicted water are skipped
     max_minutes: float = 25.0  # wall-clock budget of the whole command (prepare + train)
@@ -376,6 +380,8 @@ class AdaptConfig(CommonConfig):
             )
         if not self.max_minutes > 0:
             raise UserError(f"config max_minutes={self.max_minutes}: must be > 0")
+        if self.prepare_tta not in ("none", "flip"):
+            raise UserError(f"config prepare_tta={self.prepare_tta!r}: must be none or flip")
         if self.prior_slope is not None and not self.prior_slope > 0:
             raise UserError(f"config prior_slope={self.prior_slope}: must be > 0 (or null)")
         if not 0.0 <= self.prior_slope_photo <= 1.0:
