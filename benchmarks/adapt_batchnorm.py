@@ -49,21 +49,27 @@ def _scores(result: dict) -> dict[str, float]:
     }
 
 
-def seg_scores(net, images, gt, size) -> tuple[float, float, float]:
-    """Precision, recall and F1 (%) of ``net``'s water probability (bilinearly up-sampled, as
-    the Predictor does) on ``images`` (N, 3, H, W) against ``gt`` (N, 1, H, W), the network run
-    at ``size`` (W, H); pooled over all pixels by ``evaluate``'s ``SegmentationAccumulator``."""
+def probabilities(net, images, size):
+    """Water probability ``(N, 1, H, W)`` of ``net`` on ``images`` ``(N, 3, H, W)`` in [0, 1],
+    the net run at ``size`` (W, H) and up-sampled bilinearly, as the Predictor does."""
     import torch
     import torch.nn.functional as F
-
-    from reflectdepth.metrics import SegmentationAccumulator
 
     x = F.interpolate(images, size=size[::-1], mode="bilinear", align_corners=False,
                       antialias=True).clamp(0, 1)  # fmt: skip
     with torch.no_grad():
         prob = torch.cat([net(x[i : i + 16]).prob for i in range(0, len(x), 16)])
+    return F.interpolate(prob, size=images.shape[-2:], mode="bilinear", align_corners=False)
+
+
+def seg_scores(net, images, gt, size) -> tuple[float, float, float]:
+    """Precision, recall and F1 (%) of ``net``'s water probability (:func:`probabilities`) on
+    ``images`` (N, 3, H, W) against ``gt`` (N, 1, H, W), the network run at ``size`` (W, H);
+    pooled over all pixels by ``evaluate``'s ``SegmentationAccumulator``."""
+    from reflectdepth.metrics import SegmentationAccumulator
+
     seg = SegmentationAccumulator()
-    seg.update(F.interpolate(prob, size=gt.shape[-2:], mode="bilinear", align_corners=False), gt)
+    seg.update(probabilities(net, images, size), gt)
     found = _seg(seg.compute())
     return 100 * found["precision"], 100 * found["recall"], 100 * found["f1"]
 

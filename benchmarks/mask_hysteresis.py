@@ -26,25 +26,18 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
-def probabilities(net, images, size):
-    """Water probability ``(N, H, W)`` of ``net`` on ``images`` ``(N, 3, H, W)`` in [0, 1], the
-    net run at ``size`` (W, H) and up-sampled bilinearly, as the Predictor does."""
-    import torch
-    import torch.nn.functional as F
-
-    x = F.interpolate(images, size=size[::-1], mode="bilinear", align_corners=False,
-                      antialias=True).clamp(0, 1)  # fmt: skip
-    with torch.no_grad():
-        prob = torch.cat([net(x[i : i + 16]).prob for i in range(0, len(x), 16)])
-    up = F.interpolate(prob, size=images.shape[-2:], mode="bilinear", align_corners=False)
-    return up[:, 0].numpy()
-
-
 def pooled(masks, gt) -> tuple[float, float, float]:
-    """Pooled precision, recall, F1 (%) of boolean ``masks`` against ``gt`` (same shapes)."""
-    tp = float(np.logical_and(masks, gt).sum())
-    p, r = tp / max(float(masks.sum()), 1.0), tp / max(float(gt.sum()), 1.0)
-    return 100 * p, 100 * r, 100 * 2 * p * r / max(p + r, 1e-12)
+    """Pooled precision, recall, F1 (%) of boolean ``masks`` against ``gt`` (same shapes), by
+    ``evaluate``'s ``SegmentationAccumulator``."""
+    import torch
+    from adapt_batchnorm import _seg
+
+    from reflectdepth.metrics import SegmentationAccumulator
+
+    seg = SegmentationAccumulator()
+    seg.update(torch.from_numpy(masks).float(), torch.from_numpy(gt))
+    found = _seg(seg.compute())
+    return 100 * found["precision"], 100 * found["recall"], 100 * found["f1"]
 
 
 def main() -> None:
@@ -57,6 +50,7 @@ def main() -> None:
     ap.add_argument("--json")
     args = ap.parse_args()
     import torch
+    from adapt_batchnorm import probabilities
     from robustness import PERTURBATIONS, _tensor, _uint8
 
     from reflectdepth.data.dataset import WaterSceneDataset
@@ -79,7 +73,7 @@ def main() -> None:
         rows[data] = {}
         for name in names:
             perturbed = torch.stack([_tensor(_uint8(PERTURBATIONS[name](im))) for im in images])
-            prob = probabilities(net, perturbed, size)
+            prob = probabilities(net, perturbed, size)[:, 0].numpy()
             found = rows[data][name] = {}
             for low in variants:
                 masks = np.stack([water_mask(p, threshold, low) for p in prob])

@@ -81,7 +81,8 @@ def main() -> None:
     ap.add_argument("--hi", type=float, default=0.8)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
-    from mask_hysteresis import pooled, probabilities
+    from adapt_batchnorm import probabilities
+    from mask_hysteresis import pooled
 
     from reflectdepth.data.dataset import WaterSceneDataset
     from reflectdepth.predictor import Predictor
@@ -101,8 +102,8 @@ def main() -> None:
 
     def score(net, label):
         row = []
-        for data, (images, gt) in sets.items():
-            prob = probabilities(net, images, size)
+        for images, gt in sets.values():
+            prob = probabilities(net, images, size)[:, 0].numpy()
             row.append(pooled(prob >= predictor.threshold, gt))
         mean_f1 = float(np.mean([r[2] for r in row]))
         cells = " | ".join("{:.2f} / {:.2f} / {:.2f}".format(*r) for r in row)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from reflectdepth.water_mask import check_low, water_mask
+from reflectdepth.water_mask import water_mask
 
 
 def test_hysteresis_grows_only_into_uncertain_pixels_that_touch_confident_water():
@@ -22,10 +22,6 @@ def test_hysteresis_grows_only_into_uncertain_pixels_that_touch_confident_water(
     assert not water_mask(np.full((4, 4), 0.4), 0.5, 0.1).any()  # no seed, nothing grows
 
 
-def test_low_must_lie_between_zero_and_the_threshold():
-    assert check_low(None, 0.5) is None and check_low(0.3, 0.5) == 0.3
-    for bad in (-0.1, 0.6):
-        with pytest.raises(ValueError, match="mask_low"):
-            check_low(bad, 0.5)
+def test_the_probability_must_be_one_map():
     with pytest.raises(ValueError, match=r"\(H, W\)"):
         water_mask(np.zeros((2, 2, 2)), 0.5, 0.2)

@@ -2,27 +2,17 @@
 
 A plain threshold keeps the pixels whose water probability is at least ``high``. Where the
 segmentation is unsure (on photos unlike its training scenes the missed water of a dark
-canal or a shaded quay sits at 0.2-0.5, findings section 20), *hysteresis* (as in Canny's
+canal or a shaded quay sits at 0.2-0.5, findings section 17), *hysteresis* (as in Canny's
 edge detector) also keeps the pixels at or above ``low`` that are connected (8-neighbours)
 to a pixel at or above ``high``: it only grows the thresholded mask, and only into regions
-that touch confident water. Pure NumPy/OpenCV, so the torch predictor and the torch-free
-one share it.
+that touch confident water. Pure NumPy/OpenCV. Not adopted by the predictors (findings section
+20 (a)): ``benchmarks/mask_hysteresis.py`` scores it.
 """
 
 from __future__ import annotations
 
 import cv2
 import numpy as np
-
-
-def check_low(low: float | None, high: float) -> float | None:
-    """``low`` as a float in ``[0, high]``, or ``None`` (no hysteresis); else ``ValueError``."""
-    if low is None:
-        return None
-    low = float(low)
-    if not 0.0 <= low <= high:
-        raise ValueError(f"mask_low must be in [0, threshold={high}], got {low}")
-    return low
 
 
 def water_mask(prob: np.ndarray, high: float, low: float | None = None) -> np.ndarray:
