@@ -137,6 +137,10 @@ def test_predict_runtime_onnx_runs_without_torch(tiny_model, cache, scene, tmp_p
         f"code = main(['predict', {str(tmp_path / 'lake.png')!r}, '--out', "
         f"{str(tmp_path / 'out')!r}, '--weights', {str(tiny_model)!r}, '--runtime', 'onnx'])\n"
         "assert code == 0, code\n"
+        "code = main(['predict', "
+        f"{str(tmp_path / 'lake.png')!r}, '--out', {str(tmp_path / 'swept')!r}, "
+        f"'--weights', {str(tiny_model)!r}, '--runtime', 'onnx', '--level', 'photometric'])\n"
+        "assert code == 0, code\n"
         "assert 'torch' not in sys.modules, 'torch was imported'\n"
         "assert 'matplotlib' not in sys.modules, 'matplotlib was imported'\n"
     )
@@ -144,6 +148,8 @@ def test_predict_runtime_onnx_runs_without_torch(tiny_model, cache, scene, tmp_p
     subprocess.run([sys.executable, "-c", code], check=True, env=env)
     record = json.loads((tmp_path / "out" / "lake.json").read_text())
     assert record["model"]["runtime"] == "onnx" and (tmp_path / "out" / "lake.ply").is_file()
+    swept = json.loads((tmp_path / "swept" / "lake.json").read_text())  # the NumPy sweep
+    assert swept["depth_level"] == "photometric" and swept["depth_level_factor"] > 0
     # with --refine the torch predictor runs the onnx graphs and refines in torch
     args = ["predict", str(tmp_path / "lake.png"), "--out", str(tmp_path / "refined"), "--weights",
             str(tiny_model), "--runtime", "onnx", "--refine", "1", "--no-progress"]  # fmt: skip

@@ -31,6 +31,8 @@ import torch
 import torch.nn.functional as F
 from kornia.geometry.conversions import axis_angle_to_rotation_matrix
 
+from reflectdepth.constants import Z_EPS  # noqa: F401 - re-exported: geometry.Z_EPS
+
 __all__ = [
     "backproject",
     "crop_intrinsics",
@@ -50,9 +52,6 @@ __all__ = [
 DEFAULT_FOCAL_FRACTION = 0.58
 """Default ``fx = fy`` as a fraction of the image width (KITTI's normalised focal length)."""
 
-Z_EPS = 1e-3
-"""Smallest z-depth (depth units) treated as in front of a camera; also the clamp on ``z``
-before dividing, so projections stay finite and gradients bounded near ``z = 0``."""
 
 RAY_EPS = 1e-6
 """Smallest ``n·r`` (``r = K⁻¹[u, v, 1]``, unit z) for which a ray counts as meeting the plane."""

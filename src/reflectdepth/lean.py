@@ -19,8 +19,8 @@ image at a time, in the same order:
 
 The results equal the torch path's to float rounding (tests/test_lean.py compares them), not
 bit for bit. Photos whose level falls back to the photometric sweep (fewer than 50 stereo
-matches) import torch for that step only; refinement (``--refine``) needs the torch
-:class:`~reflectdepth.predictor.Predictor`.
+matches) take it from :mod:`reflectdepth.level_numpy`, the sweep in NumPy; refinement
+(``--refine``) needs the torch :class:`~reflectdepth.predictor.Predictor`.
 
 The ONNX graphs come from a cache (:func:`onnx_folder`): the first use of a weights file
 exports its networks with torch (:func:`reflectdepth.export.export_onnx`, a few seconds) into
@@ -447,20 +447,18 @@ class LeanPredictor:
         distance: float,
         depth_n: np.ndarray,
     ) -> float:
-        """The photometric level's factor (torch: imported for this step only)."""
-        import torch
-
-        from reflectdepth.predict_steps import photometric_level_factors
+        """The photometric level's factor for ``depth_n`` (h, w) at network size: the sweep
+        the model was trained with (:mod:`reflectdepth.level_numpy`, no torch), through the
+        plane ``normal`` at ``distance``, on the input-size ``water`` area-resized to it."""
+        from reflectdepth import level_numpy
 
         h_n, w_n = depth_n.shape
         small = cv2.resize(water.astype(np.float32), (w_n, h_n), interpolation=cv2.INTER_AREA)
-        factors = photometric_level_factors(
-            torch.from_numpy(x_n[None]), torch.from_numpy(small[None, None] > 0.5),
-            torch.from_numpy(K_n[None]), torch.from_numpy(normal[None]),
-            torch.tensor([distance], dtype=torch.float32), torch.from_numpy(depth_n[None, None]),
-            self.config,
-        )  # fmt: skip
-        return float(factors.reshape(-1)[0])
+        small = small > 0.5
+        options = level_numpy.sweep_options(self.config.get("train_config") or {})
+        found = level_numpy.photometric_level(x_n, small, K_n, normal, **options)
+        support = None if found.fallback else found.support
+        return level_numpy.level_factor(depth_n, small, found.level * distance, support)
 
 
 def _network_checks(normal: np.ndarray, water: np.ndarray, K: np.ndarray) -> list[str]:

@@ -17,16 +17,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-PHOTOMETRIC_VARIANTS = ("passim+l1", "ssim+l1", "l1")
-
-DEFAULT_SIGMA = 1.5
-"""Gaussian window σ in pixels (Wang et al. 2004; kornia), used for every kernel size."""
-
-PASSIM_EPS = 1e-5
-"""PASSIM's stabiliser ε, in the units of ``μ²σ²`` for images in [0, 1] (see :func:`passim`)."""
-
-SQRT_EPS = 1e-6
-"""Floor of ``1 − PASSIM`` under the square root of the photometric error (finite gradients)."""
+from reflectdepth.constants import (  # noqa: F401 - re-exported: losses.SQRT_EPS etc.
+    DEFAULT_SIGMA,
+    PASSIM_EPS,
+    PHOTOMETRIC_VARIANTS,
+    SQRT_EPS,
+)
 
 
 def _check_kernel_size(kernel_size: int) -> None:

@@ -29,18 +29,13 @@ import torch
 import torch.nn.functional as F
 
 from reflectdepth import geometry, warp
+from reflectdepth.constants import (  # noqa: F401 - re-exported
+    AUTO_PE_CAP_FALLBACK,
+    LEVEL_DOWNSCALE,
+    LEVEL_HYPOTHESES,
+    LEVEL_RANGE,
+)
 from reflectdepth.losses import photometric_error
-
-#: Default sweep: depths (camera heights) from under one camera height to the networks'
-#: ``max_depth``, 24 log-spaced levels (a 24 % step), at half resolution — chosen on the
-#: training split (docs/self_supervision_findings.md §11).
-LEVEL_RANGE: tuple[float, float] = (0.7, 100.0)
-LEVEL_HYPOTHESES = 24
-LEVEL_DOWNSCALE = 2
-
-#: ``pe_cap: auto`` when no pixel has a far-depth reflection sample (the plateau level
-#: measured in docs/self_supervision_findings.md).
-AUTO_PE_CAP_FALLBACK = 0.33
 
 
 def far_depth_cap(
