@@ -248,3 +248,31 @@ def test_auto_precision_resolves_per_device_and_runtime():
     assert resolve_precision("auto", "cpu", runtime="onnx") == "fp32"  # onnx runs fp32 graphs
     assert resolve_precision("fp32", "cpu") == "fp32"
     assert resolve_precision("bf16", "cpu", runtime="onnx") == "bf16"  # explicit: passed through
+
+
+def test_numpy_blas_gets_one_thread_unless_the_user_chose():
+    env = _env()
+    assert (
+        runtime.single_threaded_numpy_blas(env, modules={}) and env["OPENBLAS_NUM_THREADS"] == "1"
+    )
+    for name in runtime.BLAS_THREAD_VARIABLES:  # the user's choice stands
+        env = _env(**{name: "2"})
+        assert not runtime.single_threaded_numpy_blas(env, modules={})
+        assert env.get("OPENBLAS_NUM_THREADS", "2") == "2"
+    env = _env()  # too late once NumPy (and its OpenBLAS) is loaded
+    assert not runtime.single_threaded_numpy_blas(env, modules={"numpy": object()})
+    assert "OPENBLAS_NUM_THREADS" not in env
+
+
+def test_the_command_line_sets_numpy_blas_before_numpy_loads():
+    code = (
+        "import os, sys\n"
+        "sys.argv = ['reflectdepth', '--version']\n"
+        "from reflectdepth.cli import main\n"
+        "try:\n    main()\nexcept SystemExit:\n    pass\n"
+        "assert 'numpy' not in sys.modules\n"
+        "assert os.environ.get('OPENBLAS_NUM_THREADS') == '1'\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in runtime.BLAS_THREAD_VARIABLES}
+    env["REFLECTDEPTH_ALLOCATOR"] = "off"
+    subprocess.run([sys.executable, "-c", code], check=True, env=env, capture_output=True)

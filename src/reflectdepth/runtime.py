@@ -18,6 +18,15 @@ from :func:`allocator_env`:
 or ``LD_PRELOAD`` is respected (the user has chosen). ``benchmarks/allocator.py`` measures
 the choices side by side.
 
+**NumPy's BLAS.** NumPy's OpenBLAS starts a thread per core for any sizeable product (the
+SIFT descriptor matching of the reflection, ray products) and its threads then spin-wait,
+taking a core from the networks and the SIFT worker that run at the same moment. Measured on
+the 2-core box: ``estimate_plane_normal`` 250 → 160 ms of CPU a photo, a 48-frame clip
+11.1 → 9.3 s, the same depths bit for bit. So the command line gives NumPy's OpenBLAS one
+thread (:func:`single_threaded_numpy_blas`) unless ``OPENBLAS_NUM_THREADS`` or
+``OMP_NUM_THREADS`` is set; code that imports the package sets the variable itself, before
+NumPy is imported, if it wants the same.
+
 **onnxruntime.** :class:`OnnxNetwork` runs one exported network; :func:`onnx_networks`
 wraps sessions so they are called like the PyTorch networks (same inputs, same output
 types), which is how :class:`reflectdepth.predictor.Predictor` runs ``runtime="onnx"``.
@@ -120,6 +129,25 @@ def allocator_env(
     env["GLIBC_TUNABLES"] = GLIBC_MALLOC_TUNABLES
     env[REEXEC_MARK] = mode
     return env
+
+
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")
+"""What OpenBLAS reads for its thread count (the first set one wins)."""
+
+
+def single_threaded_numpy_blas(
+    environ: MutableMapping[str, str] | None = None, modules: Mapping[str, Any] | None = None
+) -> bool:
+    """Set ``OPENBLAS_NUM_THREADS=1`` for NumPy's BLAS (module docstring), unless one of
+    :data:`BLAS_THREAD_VARIABLES` is set already or NumPy is imported (OpenBLAS reads it when
+    it loads). ``environ``/``modules`` default to ``os.environ``/``sys.modules``. Returns
+    whether it set the variable."""
+    env = os.environ if environ is None else environ
+    loaded = sys.modules if modules is None else modules
+    if "numpy" in loaded or any(env.get(name) for name in BLAS_THREAD_VARIABLES):
+        return False
+    env["OPENBLAS_NUM_THREADS"] = "1"
+    return True
 
 
 def maybe_reexec(

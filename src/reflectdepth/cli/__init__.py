@@ -66,9 +66,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    if argv is None:  # a real command line: set up the allocator (reflectdepth.runtime)
-        from reflectdepth.runtime import maybe_reexec
+    if argv is None:  # a real command line: set up the allocator and BLAS (reflectdepth.runtime)
+        from reflectdepth.runtime import maybe_reexec, single_threaded_numpy_blas
 
+        single_threaded_numpy_blas()
         try:
             maybe_reexec()
         except UserError as exc:
