@@ -14,7 +14,9 @@ runs, so the ratios hold on a drifting machine.
 
 Cases: ``--runtime onnx`` (torch-free; what the default ``auto`` runs on a CPU without
 native bf16) and ``--runtime torch``, each with the default outputs and with ``--outputs
-depth``, the onnx runtime with one depth pass (``--tta none``), and the onnx runtime with
+depth``, the onnx runtime with one depth pass (``--tta none``), with every photo's level
+from the photometric sweep (``--level photometric``: the fallback of a photo whose
+reflection finds no plane, which must not import torch either), and the onnx runtime with
 the paper's inference (``--plane network --level network --fuse none --tta none``).
 """
 
@@ -37,6 +39,7 @@ CASES = {
     "onnx (default): default outputs": ["--runtime", "onnx"],
     "onnx (default): --outputs depth": ["--runtime", "onnx", "--outputs", "depth"],
     "onnx, --tta none: default outputs": ["--runtime", "onnx", "--tta", "none"],
+    "onnx, --level photometric: default outputs": ["--runtime", "onnx", "--level", "photometric"],
     "onnx, paper inference: default outputs": ["--runtime", "onnx", *_report.PAPER_INFERENCE],
     "onnx, paper inference: --outputs depth": [
         "--runtime",

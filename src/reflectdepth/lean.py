@@ -37,6 +37,7 @@ import json
 import math
 import os
 import shutil
+import threading
 import uuid
 from collections.abc import Sequence
 from pathlib import Path
@@ -205,6 +206,9 @@ class LeanPredictor:
 
     runtime = "onnx"
     precision = "fp32"
+    parallel_calls = 2
+    """:meth:`predict` is thread-safe; the loops keep two calls in flight
+    (:mod:`reflectdepth.inflight`)."""
 
     def __init__(
         self,
@@ -254,6 +258,7 @@ class LeanPredictor:
         self.network_size = network_size
         self.source = [str(s) for s in source]
         self._pool: concurrent.futures.ThreadPoolExecutor | None = None
+        self._pool_lock = threading.Lock()
 
     @classmethod
     def from_weights(
@@ -284,9 +289,11 @@ class LeanPredictor:
     # ------------------------------------------------------------------ prediction
 
     def _worker(self) -> concurrent.futures.ThreadPoolExecutor:
-        """One thread for the reflection's SIFT matching (created on first use)."""
-        if self._pool is None:
-            self._pool = concurrent.futures.ThreadPoolExecutor(1, "reflectdepth-sift")
+        """One thread for the reflection's SIFT matching (created on first use, once even
+        when two calls ask at the same moment)."""
+        with self._pool_lock:
+            if self._pool is None:
+                self._pool = concurrent.futures.ThreadPoolExecutor(1, "reflectdepth-sift")
         return self._pool
 
     def _run(self, name: str, **inputs: np.ndarray) -> dict[str, np.ndarray]:

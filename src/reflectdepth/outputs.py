@@ -2,7 +2,7 @@
 :func:`save_prediction`, which writes the chosen outputs of one image or none of them;
 :func:`predict_files` runs a :class:`~reflectdepth.predictor.Predictor` over many files,
 reading the next photo and writing the last one's files in worker threads while the
-predictor runs.
+predictor runs (two photos at a time where it can, :mod:`reflectdepth.inflight`).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import contextlib
 import os
 import shutil
 import uuid
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -20,6 +20,7 @@ import numpy as np
 
 from reflectdepth import io
 from reflectdepth.errors import UserError
+from reflectdepth.inflight import in_order, parallel_calls
 from reflectdepth.intrinsics import IntrinsicsSpec, resolve_intrinsics
 from reflectdepth.predict_inputs import check_size
 from reflectdepth.prediction import Prediction
@@ -245,8 +246,10 @@ def predict_files(
     them) into ``out_dir``.
 
     One worker thread decodes the next photo and another writes the previous photo's files
-    while the predictor runs on the current one; results and errors come back in file
-    order, so the outcome equals a sequential loop's.
+    while the predictor runs on the current one — on two photos at once where the
+    predictor allows it (:mod:`reflectdepth.inflight`: the torch-free one, without
+    refinement); results and errors come back in file order, so the outcome equals a
+    sequential loop's.
 
     ``progress`` shows a bar over the files, ``refine_progress`` one over each image's
     refinement steps. ``out_dir`` is created when missing (and removed again when nothing
@@ -294,6 +297,18 @@ def _load_input(
     return image, user_mask, K, k_source
 
 
+def _read_ahead(
+    reader: concurrent.futures.Executor, paths: Sequence[Path], load: Callable[[Path], Any]
+) -> Iterator[tuple[Path, concurrent.futures.Future]]:
+    """``(path, future of load(path))`` in order, the next photo's load always submitted
+    before the current one is handed out (decoding overlaps the predictions)."""
+    ahead = reader.submit(load, paths[0]) if paths else None
+    for i, path in enumerate(paths):
+        current = ahead
+        ahead = reader.submit(load, paths[i + 1]) if i + 1 < len(paths) else None
+        yield path, current
+
+
 def _predict_into(
     predictor: Predictor,
     paths: list[Path],
@@ -321,21 +336,28 @@ def _predict_into(
         from tqdm import tqdm
 
         bar = tqdm(total=len(paths), desc="predict", unit="image")
+    calls = parallel_calls(predictor, refine_steps)
+
+    def run(item: tuple[Path, concurrent.futures.Future]) -> tuple[np.ndarray, str, Prediction]:
+        image, user_mask, K, k_source = item[1].result()
+        pred = predictor.predict(
+            image, K=K, mask=user_mask, camera_height=camera_height,
+            refine_steps=refine_steps, refine_lr=refine_lr, progress=refine_progress,
+        )  # fmt: skip
+        return image, k_source, pred
+
     pool = concurrent.futures.ThreadPoolExecutor
-    with pool(1, "reflectdepth-read") as reader, pool(1, "reflectdepth-write") as writer:
+    with (
+        pool(1, "reflectdepth-read") as reader,
+        pool(calls, "reflectdepth-predict") as predicting,
+        pool(1, "reflectdepth-write") as writer,
+    ):
         load = (_load_input, mask, fov, intrinsics, use_exif)
-        ahead = reader.submit(load[0], paths[0], *load[1:]) if paths else None
+        loads = _read_ahead(reader, paths, lambda path: load[0](path, *load[1:]))
         pending: concurrent.futures.Future | None = None
-        for i, path in enumerate(paths):
-            current = ahead
-            ahead = reader.submit(load[0], paths[i + 1], *load[1:]) if i + 1 < len(paths) else None
+        for (path, _), result in in_order(predicting, run, loads, calls):
             try:
-                image, user_mask, K, k_source = current.result()
-                pred = predictor.predict(
-                    image, K=K, mask=user_mask, camera_height=camera_height,
-                    refine_steps=refine_steps, refine_lr=refine_lr,
-                    progress=refine_progress,
-                )  # fmt: skip
+                image, k_source, pred = result.result()
             except UserError as exc:
                 if not skip_bad:
                     raise

@@ -3,8 +3,9 @@
 
 Frames are decoded by OpenCV's FFmpeg backend (:class:`VideoReader`, BGR → RGB, ``uint8
 (H, W, 3)``) in a worker thread, and each frame's outputs are encoded in another while the
-predictor runs on the next. ``--outputs`` names map to files in ``OUT`` (``NAME`` = the
-video's file name without suffix) as for photos, one file per video:
+predictor runs on the next (on the next two where it can, :mod:`reflectdepth.inflight`;
+the temporal filter still takes the frames in order). ``--outputs`` names map to files in
+``OUT`` (``NAME`` = the video's file name without suffix) as for photos, one file per video:
 
 ============  =======================================================================
 ``png``       ``NAME_depth.mp4``: the colour depth (:func:`~reflectdepth.viz.colorize_depth`)
@@ -42,7 +43,7 @@ import math
 import os
 import shutil
 import uuid
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -50,6 +51,7 @@ import numpy as np
 
 from reflectdepth import io
 from reflectdepth.errors import UserError
+from reflectdepth.inflight import in_order, parallel_calls
 from reflectdepth.intrinsics import IntrinsicsSpec, resolve_intrinsics
 from reflectdepth.temporal import (
     DEFAULT_FILTER_TIME,
@@ -281,6 +283,15 @@ def predict_video(
         reader.close()
 
 
+def _decoded(decode: concurrent.futures.Executor, reader: VideoReader) -> Iterator[Frame]:
+    """The frames in order, the next one always being decoded in ``decode`` while the
+    current one is handed out."""
+    ahead = decode.submit(reader.read)
+    while (frame := ahead.result()) is not None:
+        ahead = decode.submit(reader.read)
+        yield frame
+
+
 def _run(
     predictor: Predictor,
     reader: VideoReader,
@@ -310,12 +321,19 @@ def _run(
     moved: list[Path] = []
     pool = concurrent.futures.ThreadPoolExecutor
     try:
-        with pool(1, "reflectdepth-decode") as decode, pool(1, "reflectdepth-encode") as encode:
-            ahead = decode.submit(reader.read)
+        calls = parallel_calls(predictor, options.get("refine_steps") or 0)
+        with (
+            pool(1, "reflectdepth-decode") as decode,
+            pool(calls, "reflectdepth-predict") as predicting,
+            pool(1, "reflectdepth-encode") as encode,
+        ):
             pending: concurrent.futures.Future | None = None
-            while (frame := ahead.result()) is not None:
-                ahead = decode.submit(reader.read)
-                pred = predictor.predict(frame.rgb, **options)
+
+            def run(frame: Frame) -> Prediction:
+                return predictor.predict(frame.rgb, **options)
+
+            for frame, result in in_order(predicting, run, _decoded(decode, reader), calls):
+                pred = result.result()
                 extra = dict(meta)
                 if filt is not None:
                     step = filt.update(pred.normal, pred.distance, dt, pred.level_factor)
