@@ -41,6 +41,20 @@ def test_in_order_keeps_the_order_and_at_most_depth_calls_running():
     assert peak[0] == 2
 
 
+def test_depth_one_runs_in_the_callers_thread_and_hands_errors_over():
+    def work(i):
+        if i == 2:
+            raise UserError("bad item")
+        return threading.get_ident()
+
+    with concurrent.futures.ThreadPoolExecutor(2) as pool:
+        got = list(inflight.in_order(pool, work, range(4), 1))
+    assert [item for item, _ in got] == [0, 1, 2, 3]
+    assert {f.result() for i, f in got if i != 2} == {threading.get_ident()}
+    with pytest.raises(UserError, match="bad item"):
+        got[2][1].result()
+
+
 def test_parallel_calls_of_each_predictor(tiny_model, tmp_path, monkeypatch):
     monkeypatch.setenv(lean.CACHE_ENV, str(tmp_path / "cache"))
     fast = lean.LeanPredictor.from_weights(tiny_model)

@@ -36,7 +36,20 @@ def in_order(
 ) -> Iterator[tuple[T, concurrent.futures.Future[R]]]:
     """``(item, future of fn(item))`` in the order of ``items``, with up to ``depth`` calls
     submitted to ``pool`` ahead of the one the caller waits for. ``items`` is pulled only as
-    calls are submitted, so a lazy iterator (frames being decoded) stays just ahead."""
+    calls are submitted, so a lazy iterator (frames being decoded) stays just ahead.
+
+    ``depth`` 1 calls ``fn`` in the caller's own thread as each item is pulled (its future
+    already done), so Ctrl-C stops a long call (``--refine``) at once, as a plain loop
+    would."""
+    if depth <= 1:
+        for item in items:
+            done: concurrent.futures.Future[R] = concurrent.futures.Future()
+            try:
+                done.set_result(fn(item))
+            except Exception as exc:  # noqa: BLE001 - handed to the caller, as a pool would
+                done.set_exception(exc)
+            yield item, done
+        return
     queue: collections.deque[tuple[T, concurrent.futures.Future[R]]] = collections.deque()
     for item in items:
         queue.append((item, pool.submit(fn, item)))

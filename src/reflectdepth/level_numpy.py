@@ -17,8 +17,8 @@ order and in float32:
   with border padding (``grid_sample``'s, at integer pixel centres) and the same validity
   tests, and the z-buffer of :func:`reflectdepth.warp.reflection_visibility` when
   ``occlusion``;
-* the photometric error of :func:`reflectdepth.losses.photometric_error` (PASSIM or SSIM +
-  SmoothL1 or L1, box or Gaussian window, reflection padding, the per-image mean shift);
+* the photometric error of :func:`reflectdepth.losses.photometric_error` (PASSIM + SmoothL1,
+  SSIM + L1 or L1; box or Gaussian window, reflection padding, the per-image mean shift);
 * the far-depth cap, the truncated cost, the winners, the support and the level (the median
   in log depth, torch's lower median), and the factor of
   :func:`reflectdepth.reflection_level.level_factors`.
