@@ -60,8 +60,8 @@ class Level(NamedTuple):
 
 
 def level_grid(low: float, high: float, count: int) -> np.ndarray:
-    """``count`` log-spaced depths from ``low`` to ``high`` -> ``(count,)`` float32 (as
-    :func:`reflectdepth.reflection_level.level_grid`)."""
+    """``count`` log-spaced depths from ``low`` to ``high`` -> ``(count,)`` float32; the torch
+    sweep takes the same grid (:func:`reflectdepth.reflection_level.level_grid`)."""
     if not (0.0 < low < high and math.isfinite(high)) or count < 2:
         raise ValueError(
             f"level grid needs 0 < low < high and count >= 2, got {low}, {high}, {count}"
@@ -72,8 +72,12 @@ def level_grid(low: float, high: float, count: int) -> np.ndarray:
 
 
 def sweep_options(config: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """Keyword arguments of :func:`photometric_level` from a depth training configuration,
-    as :func:`reflectdepth.reflection_level.sweep_options` reads it."""
+    """Keyword arguments of :func:`photometric_level` from a depth training configuration
+    (``DepthConfig`` keys, e.g. an export's ``train_config``): ``level_range``,
+    ``level_hypotheses``, ``level_downscale``, ``pe_cap`` (a number is the cap, anything else
+    the far-depth cap), ``loss``, ``alpha``, ``kernel``, ``gaussian``, ``occlusion``; absent
+    keys keep the defaults. :func:`reflectdepth.reflection_level.sweep_options` is this with
+    the grid as a tensor."""
     config = dict(config or {})
     low, high = config.get("level_range", LEVEL_RANGE)
     cap = config.get("pe_cap")

@@ -352,8 +352,9 @@ def _predict_into(
         pool(calls, "reflectdepth-predict") as predicting,
         pool(1, "reflectdepth-write") as writer,
     ):
-        load = (_load_input, mask, fov, intrinsics, use_exif)
-        loads = _read_ahead(reader, paths, lambda path: load[0](path, *load[1:]))
+        loads = _read_ahead(
+            reader, paths, lambda path: _load_input(path, mask, fov, intrinsics, use_exif)
+        )
         pending: concurrent.futures.Future | None = None
         for (path, _), result in in_order(predicting, run, loads, calls):
             try:

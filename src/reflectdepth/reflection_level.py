@@ -21,14 +21,13 @@ shared by the training and the sweep.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from typing import Any, NamedTuple
 
 import torch
 import torch.nn.functional as F
 
-from reflectdepth import geometry, warp
+from reflectdepth import geometry, level_numpy, warp
 from reflectdepth.constants import (  # noqa: F401 - re-exported
     AUTO_PE_CAP_FALLBACK,
     LEVEL_DOWNSCALE,
@@ -74,12 +73,9 @@ def far_depth_cap(
 
 
 def level_grid(low: float, high: float, count: int) -> torch.Tensor:
-    """``count`` log-spaced depths from ``low`` to ``high`` (depth units) -> ``(count,)``."""
-    if not (0.0 < low < high and math.isfinite(high)) or count < 2:
-        raise ValueError(
-            f"level grid needs 0 < low < high and count >= 2, got {low}, {high}, {count}"
-        )
-    return torch.logspace(math.log10(low), math.log10(high), count, dtype=torch.float64).float()
+    """``count`` log-spaced depths from ``low`` to ``high`` (depth units) -> ``(count,)``
+    float32: :func:`reflectdepth.level_numpy.level_grid`'s grid, the one both sweeps use."""
+    return torch.from_numpy(level_numpy.level_grid(low, high, count))
 
 
 class Level(NamedTuple):
@@ -96,23 +92,11 @@ class Level(NamedTuple):
 
 
 def sweep_options(config: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """Keyword arguments of :func:`photometric_level` (its ``levels`` grid included) from a
-    depth training configuration (``DepthConfig`` keys, e.g. an export's ``train_config``):
-    ``level_range``, ``level_hypotheses``, ``level_downscale``, ``pe_cap`` (a number is the
-    cap, anything else the far-depth cap), ``loss``, ``alpha``, ``kernel``, ``gaussian``,
-    ``occlusion``. Absent keys keep the defaults of this module and of
-    :func:`photometric_level`."""
-    config = dict(config or {})
-    low, high = config.get("level_range", LEVEL_RANGE)
-    cap = config.get("pe_cap")
-    options: dict[str, Any] = {
-        "levels": level_grid(low, high, int(config.get("level_hypotheses", LEVEL_HYPOTHESES))),
-        "pe_cap": cap if isinstance(cap, (int, float)) else None,
-        "downscale": int(config.get("level_downscale", LEVEL_DOWNSCALE)),
-    }
-    for key in ("loss", "alpha", "kernel", "gaussian", "occlusion"):
-        if key in config:
-            options[key] = config[key]
+    """Keyword arguments of :func:`photometric_level` from a depth training configuration:
+    :func:`reflectdepth.level_numpy.sweep_options` (the keys it reads, the defaults it
+    keeps), with the ``levels`` grid as a tensor."""
+    options = level_numpy.sweep_options(config)
+    options["levels"] = torch.from_numpy(options["levels"])
     return options
 
 
