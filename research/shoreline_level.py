@@ -1,0 +1,113 @@
+"""Does the shoreline, where the land meets the plane, give the dry depth a better level?
+An A/B of the predictor's level and fusion with :mod:`reflectdepth.shoreline` (findings §23).
+
+The water is scored at the entire image's one median scale, so it is only as right as the
+dry depth's level beside the plane (§16, §20, §21). The level comes from the reflection's
+stereo depth where it has 50 matches, else from the photometric sweep (10 of `dev/`'s 40
+photos, whose water is the worst). The dry pixels just above the mask's upper edges touch
+the water, so there the plane itself gives their depth. Variants (the torch-free predictor,
+the shipped model and its defaults otherwise):
+
+* ``V0``: today's predictor;
+* ``V1``: a photo without a stereo level takes the shoreline's level
+  (``exp median(ln z_plane − ln z_net)`` over >= 50 shoreline pixels) instead of the sweep;
+* ``V2``: the shoreline pixels join the stereo depth (where it has no match) for the level
+  and the fusion of the photos whose plane is the reflection's;
+* ``V3``: ``V1`` and ``V2``.
+
+Rule, written before the runs: over ``--data`` (``/tmp/sel_v1 /tmp/sel_v2 /tmp/pl_v2b``,
+``--split all``) × the inputs ``none``, ``jpeg 30`` and ``noise`` of
+``benchmarks/robustness.py`` (the degraded inputs make photos fall back), take the variant
+with the lowest mean water AbsRel; adopt it if that is >= 0.002 below ``V0``'s, its mean
+entire and non-reflective AbsRel are not higher than ``V0``'s by more than 0.0005, and on the
+clean inputs alone its mean entire AbsRel is not higher either. `dev/` is measured once
+afterwards, whatever the outcome.
+
+    .venv/bin/python research/shoreline_level.py --data /tmp/sel_v1 /tmp/sel_v2 /tmp/pl_v2b
+    .venv/bin/python research/shoreline_level.py --data ../shared/foreign/dev --split test \\
+        --inputs none    # the measurement
+
+Prints one row per set, input and variant: ``evaluate``'s entire / non-reflective / water
+AbsRel and how many photos took the shoreline's level.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from reflectdepth import lean, mirror_stereo
+from reflectdepth.intrinsics import scale_K
+from reflectdepth.shoreline import shoreline_depth
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
+_STEREO = mirror_stereo.mirror_stereo_depth
+_SWEEP = lean.LeanPredictor._photometric_factor
+TOOK_SHORE = [0]
+
+
+def _shore_level(self, x_n, water, K_n, normal, distance, depth_n):
+    """``V1``: the shoreline's level where it has 50 pixels, else the sweep."""
+    h, w = water.shape
+    h_n, w_n = depth_n.shape
+    K = scale_K(np.asarray(K_n, np.float64), w / w_n, h / h_n)
+    shore = shoreline_depth(water, K, normal, distance)
+    depth = cv2.resize(depth_n, (w, h), interpolation=cv2.INTER_LINEAR)
+    factor = mirror_stereo.stereo_level_factor(depth, shore)
+    if factor is None:
+        return _SWEEP(self, x_n, water, K_n, normal, distance, depth_n)
+    TOOK_SHORE[0] += 1
+    return factor
+
+
+def _stereo_and_shore(image, water, K, normal, *args, distance=1.0, **kwargs):
+    """``V2``: the stereo depth with the shoreline pixels where it has no match."""
+    found = _STEREO(image, water, K, normal, *args, distance=distance, **kwargs)
+    shore = shoreline_depth(np.asarray(water, bool), K, normal, distance)
+    return dataclasses.replace(found, depth=np.where(found.depth > 0, found.depth, shore))
+
+
+def use(variant: str) -> None:
+    """Patch the predictor's steps for ``variant``."""
+    lean.LeanPredictor._photometric_factor = _shore_level if variant in ("V1", "V3") else _SWEEP
+    mirror_stereo.mirror_stereo_depth = _stereo_and_shore if variant in ("V2", "V3") else _STEREO
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--data", nargs="+", required=True)
+    ap.add_argument("--variants", nargs="+", default=["V0", "V1", "V2", "V3"])
+    ap.add_argument("--inputs", nargs="+", default=["none", "jpeg 30", "noise"])
+    ap.add_argument("--weights")
+    ap.add_argument("--split", default="all")
+    ap.add_argument("--limit", type=int, help="the first N photos of each set")
+    args = ap.parse_args()
+    from robustness import PERTURBATIONS, PerturbedPredictor
+
+    from reflectdepth.evaluation import evaluate
+
+    predictor = lean.LeanPredictor.from_weights(args.weights)
+    print("| set | input | variant | entire | non-refl. | water | shoreline level |")
+    print("|---|---|---|---|---|---|---|")
+    for data in args.data:
+        for name in args.inputs:
+            wrapped = PerturbedPredictor(predictor, PERTURBATIONS[name])
+            for variant in args.variants:
+                use(variant)
+                TOOK_SHORE[0] = 0
+                split = None if args.split == "all" else args.split
+                res = evaluate(wrapped, data, split, limit=args.limit, progress=False)
+                print(f"| {data} | {name} | {variant} | {res['entire']['abs_rel']:.4f} | "
+                      f"{res['non_reflective']['abs_rel']:.4f} | {res['water']['abs_rel']:.4f} "
+                      f"| {TOOK_SHORE[0]} |", flush=True)  # fmt: skip
+    use("V0")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,76 @@
+"""Depth evidence where the land meets the water: the shoreline lies on the plane.
+
+A dry surface that stands on the water touches it along its waterline: a quay wall's foot,
+a bank, a boat's hull, a facade rising from a canal. There its depth is the water plane's,
+``z = d / (n·r)`` (``r = K⁻¹[u, v, 1]ᵀ``, unit z), with no matching and no network. In the
+image the waterline is where a dry pixel has water directly below it. So the dry pixels just
+above the mask's upper edges are sparse depth observations in the plane's own unit, the same
+kind of map as the reflection's stereo depth (:mod:`reflectdepth.mirror_stereo`), usable for
+the level of the network's depth and for its local correction.
+
+Where the rule does not hold: an edge that is not a contact (a bridge deck or foliage above
+the water; there the dry surface is nearer than the plane, ``z = d·(h − c)/h`` for a
+clearance ``c``), an edge of a wrong mask, and rays near the horizon, where a small error of
+the normal changes the plane depth a lot (relative error ≈ normal error / depression angle;
+rays within ``min_angle_deg`` of the horizon are left out). The medians and the smooth
+correction that use the map are robust to a minority of such pixels.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from reflectdepth.intrinsics import pixel_rays
+
+__all__ = ["MIN_ANGLE_DEG", "shoreline_depth"]
+
+MIN_ANGLE_DEG = 2.0
+"""Smallest depression of a shoreline ray below the plane's horizon, in degrees: at 2 deg a
+0.5 deg error of the normal (the reflection plane's mean error on our scenes, findings §19)
+moves the plane depth by about 25 %; nearer the horizon the observation says little."""
+
+
+def shoreline_depth(
+    water: np.ndarray,
+    K: np.ndarray,
+    normal: np.ndarray,
+    distance: float = 1.0,
+    *,
+    gap: int = 1,
+    min_angle_deg: float = MIN_ANGLE_DEG,
+) -> np.ndarray:
+    """The plane's depth at the shoreline pixels of a water mask.
+
+    Args:
+        water: ``bool (H, W)`` water mask.
+        K: ``(3, 3)`` intrinsics in pixels.
+        normal: ``(3,)`` the plane's normal (camera → water; normalised here).
+        distance: the plane's distance ``d``; the depths are in its unit.
+        gap: the observation sits on the dry pixel ``gap`` rows above the edge (every pixel
+            from it down to the edge dry), away from the network depth's blend with the
+            water's; the depth is the plane's at the edge's own dry pixel.
+        min_angle_deg: rays less than this far below the plane's horizon are left out.
+
+    Returns:
+        ``float32 (H, W)``: the plane z-depth at the observation pixels, ``0`` elsewhere.
+    """
+    water = np.asarray(water, bool)
+    h, w = water.shape
+    out = np.zeros((h, w), np.float32)
+    if h < gap + 2:
+        return out
+    n = np.asarray(normal, np.float64).reshape(3)
+    n = n / np.linalg.norm(n)
+    rays = pixel_rays(K, h, w)
+    denom = np.einsum("c,chw->hw", n, rays)
+    sin_depression = denom / np.linalg.norm(rays, axis=0)
+    usable = sin_depression >= np.sin(np.radians(min_angle_deg))
+    dry = ~water
+    # edge[v]: dry at v, water at v + 1, and dry from v - gap to v
+    edge = np.zeros((h, w), bool)
+    edge[gap : h - 1] = dry[gap : h - 1] & water[gap + 1 :] & usable[gap : h - 1]
+    for k in range(1, gap + 1):
+        edge[gap : h - 1] &= dry[gap - k : h - 1 - k]
+    rows, cols = np.nonzero(edge)
+    out[rows - gap, cols] = (distance / denom[rows, cols]).astype(np.float32)
+    return out
