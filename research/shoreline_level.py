@@ -8,12 +8,12 @@ photos, whose water is the worst). The dry pixels just above the mask's upper ed
 the water, so there the plane itself gives their depth. Variants (the torch-free predictor,
 the shipped model and its defaults otherwise):
 
-* ``V0``: today's predictor;
+* ``V0``: the predictor before §23 (``shoreline="off"``);
 * ``V1``: a photo without a stereo level takes the shoreline's level
   (``exp median(ln z_plane − ln z_net)`` over >= 50 shoreline pixels) instead of the sweep;
 * ``V2``: the shoreline pixels join the stereo depth (where it has no match) for the level
   and the fusion of the photos whose plane is the reflection's;
-* ``V3``: ``V1`` and ``V2``.
+* ``V3``: ``V1`` and ``V2`` — adopted: the library's ``shoreline="on"`` (the default since).
 
 Rule, written before the runs: over ``--data`` (``/tmp/sel_v1 /tmp/sel_v2 /tmp/pl_v2b``,
 ``--split all``) × the inputs ``none``, ``jpeg 30`` and ``noise`` of
@@ -92,7 +92,7 @@ def main() -> None:
 
     from reflectdepth.evaluation import evaluate
 
-    predictor = lean.LeanPredictor.from_weights(args.weights)
+    predictor = lean.LeanPredictor.from_weights(args.weights, shoreline="off")
     print("| set | input | variant | entire | non-refl. | water | shoreline level |")
     print("|---|---|---|---|---|---|---|")
     for data in args.data:

@@ -453,8 +453,12 @@ def test_stereo_level_gives_the_dry_depth_the_reflections_level(rendered):
     dry = (~scene.mask) & (scene.depth > 0) & (pred.network_depth > 0)
     ratio = np.median(pred.network_depth[dry] / (scene.depth[dry] / scene.plane_distance))
     assert 0.85 < ratio < 1.15  # camera heights, without any scaling fitted
-    fallback = Predictor.from_weights(plane="network", level="stereo").predict(scene.rgb, K=scene.K)
-    assert fallback.level_source == "photometric"  # no stereo through the pose net's plane
+    # no stereo through the pose net's plane: the shoreline's level, or without it the sweep
+    network = {"plane": "network", "level": "stereo"}
+    fallback = Predictor.from_weights(**network).predict(scene.rgb, K=scene.K)
+    assert fallback.level_source == "shoreline"
+    swept = Predictor.from_weights(**network, shoreline="off").predict(scene.rgb, K=scene.K)
+    assert swept.level_source == "photometric"
 
 
 def test_stereo_refinement_fits_the_photos_own_reflection(rendered):

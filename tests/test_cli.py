@@ -289,6 +289,20 @@ def test_predict_refine_runs(weights, tmp_path):
     assert json.loads((tmp_path / "o" / "lake.json").read_text())["refine_steps"] == 2
 
 
+def test_predict_shoreline_option_reaches_the_predictor(weights, tmp_path):
+    image = photo(tmp_path / "lake.png")
+    mask = np.zeros((H, W), bool)
+    mask[2 * H // 3 :] = True  # a waterline across the photo, well below the horizon
+    io.write_mask_png(tmp_path / "m.png", mask)
+    args = ["--plane", "network", "--level", "stereo", "--mask", tmp_path / "m.png"]
+    assert predict(weights, image, "--out", tmp_path / "on", *args) == 0
+    assert predict(weights, image, "--out", tmp_path / "off", *args, "--shoreline", "off") == 0
+    on = json.loads((tmp_path / "on" / "lake.json").read_text())
+    off = json.loads((tmp_path / "off" / "lake.json").read_text())
+    assert (on["model"]["shoreline"], off["model"]["shoreline"]) == ("on", "off")
+    assert (on["depth_level"], off["depth_level"]) == ("shoreline", "photometric")
+
+
 def test_predict_precision_bf16_is_close_to_fp32_and_fp16_needs_cuda(weights, tmp_path, capsys):
     from reflectdepth.pipeline import resolve_precision
 

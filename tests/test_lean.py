@@ -75,7 +75,10 @@ def test_resizes_flip_and_plane_depth_equal_torch():
      ({"plane": "reflection", "level": "photometric"}, True, False),
      ({"level": "stereo", "fuse": "stereo"}, True, True),
      ({"level": "stereo", "fuse": "stereo", "depth_slope": 0.6}, True, True),
-     ({"tta": "none"}, False, False)],
+     ({"tta": "none"}, False, False),
+     ({"level": "stereo", "fuse": "stereo", "shoreline": "on"}, True, False),
+     ({"plane": "reflection", "level": "stereo", "fuse": "stereo", "shoreline": "off"},
+      True, False)],
 )  # fmt: skip
 def test_lean_predictions_equal_the_torch_predictor(
     tiny_model, cache, scene, options, user_mask, given

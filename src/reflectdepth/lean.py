@@ -12,14 +12,15 @@ image at a time, in the same order:
    ``(real, flipped)``, the plane ``n·X = d``;
 3. the normal from the reflection where the options say so, with the same plausibility
    checks (:mod:`reflectdepth.reflection_plane`); the stereo depth, level and fusion of
-   :mod:`reflectdepth.mirror_stereo` (already NumPy);
+   :mod:`reflectdepth.mirror_stereo` (already NumPy), with the shoreline's depth
+   (:mod:`reflectdepth.shoreline`);
 4. up-sampling (bilinear, half-pixel centres: OpenCV's ``INTER_LINEAR`` equals torch's
    ``align_corners=False``) and the plane completion ``z = d / (n·K⁻¹[u, v, 1])`` on water
    pixels whose ray meets the plane, clipped to the depth net's ``max_depth``.
 
 The results equal the torch path's to float rounding (tests/test_lean.py compares them), not
 bit for bit. Photos whose level falls back to the photometric sweep (fewer than 50 stereo
-matches) take it from :mod:`reflectdepth.level_numpy`, the sweep in NumPy; refinement
+and shoreline pixels) take it from :mod:`reflectdepth.level_numpy`, the sweep in NumPy; refinement
 (``--refine``) needs the torch :class:`~reflectdepth.predictor.Predictor`.
 
 The ONNX graphs come from a cache (:func:`onnx_folder`): the first use of a weights file
@@ -56,6 +57,7 @@ from reflectdepth.predict_options import (
     LEVEL_SOURCES,
     NO_DEFAULT_MODEL,
     PLANE_SOURCES,
+    SHORELINE_MODES,
     TTA_MODES,
     bundle_defaults,
 )
@@ -200,8 +202,9 @@ def plane_depth(normal: np.ndarray, distance: float, K: np.ndarray, h: int, w: i
 class LeanPredictor:
     """Image → :class:`Prediction` on onnxruntime (module docstring); one image at a time.
 
-    Build it with :meth:`from_weights`. ``plane``, ``level``, ``fuse``, ``depth_slope`` and
-    ``tta`` as in :class:`~reflectdepth.predictor.Predictor` (``None`` = the bundle's defaults).
+    Build it with :meth:`from_weights`. ``plane``, ``level``, ``fuse``, ``depth_slope``,
+    ``tta`` and ``shoreline`` as in :class:`~reflectdepth.predictor.Predictor` (``None`` = the
+    bundle's defaults).
     """
 
     runtime = "onnx"
@@ -222,6 +225,7 @@ class LeanPredictor:
         fuse: str | None = None,
         depth_slope: float | None = None,
         tta: str | None = None,
+        shoreline: str | None = None,
         threads: int = 0,
     ) -> None:
         from reflectdepth.runtime import onnx_session
@@ -239,7 +243,8 @@ class LeanPredictor:
             for name, entry in manifest["networks"].items()
         }
         options: dict[str, Any] = {
-            "plane": plane, "level": level, "fuse": fuse, "depth_slope": depth_slope, "tta": tta
+            "plane": plane, "level": level, "fuse": fuse, "depth_slope": depth_slope, "tta": tta,
+            "shoreline": shoreline,
         }  # fmt: skip
         trained = bundle_defaults(self.config, options)
         self.plane = predict_options.one_of("plane", options["plane"], PLANE_SOURCES)
@@ -247,6 +252,7 @@ class LeanPredictor:
         self.fuse = predict_options.one_of("fuse", options["fuse"], FUSE_SOURCES)
         self.depth_slope = predict_options.check_depth_slope(options["depth_slope"])
         self.tta = predict_options.one_of("tta", options["tta"], TTA_MODES)
+        self.shoreline = predict_options.one_of("shoreline", options["shoreline"], SHORELINE_MODES)
         if threshold is None:
             threshold = DEFAULT_THRESHOLD if trained is None else trained
         self.threshold = predict_options.check_threshold(threshold)
@@ -396,20 +402,33 @@ class LeanPredictor:
                 source, normal = "reflection", chosen.astype(np.float32)
         if source == "network":
             checks = checks + _network_checks(normal, water, K)
-        stereo = None
-        if (self.level == "stereo" or self.fuse == "stereo") and source in ("reflection", "given"):
-            from reflectdepth.mirror_stereo import mirror_stereo_depth
+        stereo = shore = None
+        if self.level == "stereo" or self.fuse == "stereo":
+            if self.shoreline == "on":
+                from reflectdepth.shoreline import shoreline_depth
 
-            stereo = mirror_stereo_depth(
-                rgb, water, K, normal.astype(np.float64), distance=distance
-            ).depth
+                shore = shoreline_depth(water, K, normal, distance)
+            if source in ("reflection", "given"):
+                from reflectdepth.mirror_stereo import mirror_stereo_depth
+
+                stereo = mirror_stereo_depth(
+                    rgb, water, K, normal.astype(np.float64), distance=distance
+                ).depth
+                if shore is not None:
+                    stereo = np.where(stereo > 0, stereo, shore)
         level, level_factor = self.level, 1.0
         if level in ("photometric", "stereo"):
             factor = None
-            if level == "stereo" and stereo is not None:
+            if level == "stereo" and (stereo is not None or shore is not None):
                 from reflectdepth.mirror_stereo import stereo_level_factor
 
-                factor = stereo_level_factor(resize_bilinear(depth_n, w, h), stereo)
+                depth_up = resize_bilinear(depth_n, w, h)
+                if stereo is not None:
+                    factor = stereo_level_factor(depth_up, stereo)
+                else:  # the network's plane: the shoreline's level before the sweep
+                    factor = stereo_level_factor(depth_up, shore)
+                    if factor is not None:
+                        level = "shoreline"
             if factor is None:
                 level = "photometric"
                 factor = self._photometric_factor(x_n, water, K_n, normal, distance, depth_n)

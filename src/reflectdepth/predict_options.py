@@ -30,6 +30,13 @@ TTA_MODES = ("none", "flip")
 #: ``tta`` of a bundle that names none: chosen on our scenes (findings section 20: on 2 x 60
 #: fresh scenes the dry AbsRel 0.1359 -> 0.1330, entire 0.1007 -> 0.0981).
 DEFAULT_TTA = "flip"
+#: ``shoreline="on"``: the plane's depth at the waterline (:mod:`reflectdepth.shoreline`)
+#: joins the stereo depth of the level and the fusion, and gives the level of a photo with
+#: no stereo level before the photometric sweep (findings section 23: on our scenes x 3
+#: inputs the mean water AbsRel 0.0957 -> 0.0842, entire 0.1196 -> 0.1144).
+SHORELINE_MODES = ("off", "on")
+#: ``shoreline`` of a bundle that names none.
+DEFAULT_SHORELINE = "on"
 #: ``precision="auto"``: bf16 where the device has native bf16 (and the torch runtime runs
 #: the networks), else fp32 -- :func:`resolve_precision`.
 AUTO_PRECISION = "auto"
@@ -51,11 +58,12 @@ def default_weights_path() -> Path:
 
 
 def bundle_defaults(config: Mapping[str, Any], options: MutableMapping[str, Any]) -> float | None:
-    """Fill the ``plane``, ``level``, ``refine``, ``fuse``, ``depth_slope`` and ``tta``
-    entries of ``options`` that are ``None`` or missing from a weights bundle's JSON
-    ``config``: its ``"predict"`` entry, else what the model was trained with (a model trained
-    on the reflection plane or the photometric level uses it; ``depth_slope`` 1, ``tta``
-    :data:`DEFAULT_TTA`). Returns the bundle's water threshold (``None`` = default)."""
+    """Fill the ``plane``, ``level``, ``refine``, ``fuse``, ``depth_slope``, ``tta`` and
+    ``shoreline`` entries of ``options`` that are ``None`` or missing from a weights bundle's
+    JSON ``config``: its ``"predict"`` entry, else what the model was trained with (a model
+    trained on the reflection plane or the photometric level uses it; ``depth_slope`` 1,
+    ``tta`` :data:`DEFAULT_TTA`, ``shoreline`` :data:`DEFAULT_SHORELINE`). Returns the
+    bundle's water threshold (``None`` = default)."""
     train = config.get("train_config") or {}
     defaults = config.get("predict") or {}
     if options.get("plane") is None:
@@ -71,6 +79,8 @@ def bundle_defaults(config: Mapping[str, Any], options: MutableMapping[str, Any]
         options["depth_slope"] = float(defaults.get("depth_slope", 1.0))
     if options.get("tta") is None:
         options["tta"] = str(defaults.get("tta", DEFAULT_TTA))
+    if options.get("shoreline") is None:
+        options["shoreline"] = str(defaults.get("shoreline", DEFAULT_SHORELINE))
     threshold = train.get("seg_threshold", train.get("threshold"))
     return None if threshold is None else float(threshold)
 
@@ -132,8 +142,8 @@ def model_description(
 ) -> dict[str, Any]:
     """The JSON description of a predictor recorded next to outputs: its ``source``,
     ``network_size``, ``threshold``, ``runtime``, ``precision``, ``plane``, ``level``,
-    ``fuse``, ``depth_slope`` and ``tta`` attributes, the ``networks``' configs and the
-    ``device``."""
+    ``fuse``, ``depth_slope``, ``tta`` and ``shoreline`` attributes, the ``networks``'
+    configs and the ``device``."""
     size = predictor.network_size
     return {
         "weights": predictor.source,
@@ -145,6 +155,7 @@ def model_description(
         "fuse": predictor.fuse,
         "depth_slope": predictor.depth_slope,
         "tta": predictor.tta,
+        "shoreline": predictor.shoreline,
     }
 
 

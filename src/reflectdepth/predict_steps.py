@@ -185,24 +185,58 @@ def stereo_maps(
     return maps
 
 
+def shoreline_maps(
+    mask: torch.Tensor, K: torch.Tensor, normal: torch.Tensor, distance: torch.Tensor
+) -> list[np.ndarray]:
+    """The plane's depth at each image's waterline (H, W; 0 elsewhere; in the unit of
+    ``distance`` (B,)) from its ``mask`` (B, 1, H, W), ``K`` and ``normal`` (B, 3)
+    (:func:`~reflectdepth.shoreline.shoreline_depth`)."""
+    from reflectdepth.shoreline import shoreline_depth
+
+    return [
+        shoreline_depth(
+            mask[i, 0].cpu().numpy().astype(bool),
+            K[i].double().cpu().numpy(),
+            normal[i].double().cpu().numpy(),
+            float(distance[i]),
+        )  # fmt: skip
+        for i in range(mask.shape[0])
+    ]
+
+
+def with_shoreline(
+    stereo: Sequence[np.ndarray | None], shore: Sequence[np.ndarray]
+) -> list[np.ndarray | None]:
+    """Each image's stereo depth with its shoreline depth where it has no match (``None``
+    stays ``None``: the images whose normal is the pose net's have no stereo)."""
+    return [
+        None if found is None else np.where(found > 0, found, line)
+        for found, line in zip(stereo, shore, strict=True)
+    ]
+
+
 def stereo_level_factors(
     depth_n: torch.Tensor,
     size: tuple[int, int],
     stereo: Sequence[np.ndarray | None],
     factors: torch.Tensor,
     levels: list[str],
+    shore: Sequence[np.ndarray | None] | None = None,
 ) -> list[int]:
     """``level="stereo"``: put in ``factors[i]`` (B, 1, 1, 1) the factor that gives the
     network depth ``depth_n`` (B, 1, h, w; resized to ``size`` = (H, W)) the level of the
     image's stereo depth ``stereo[i]`` (H, W) where it has at least 50 matched pixels, and set
-    ``levels[i] = "stereo"``. Returns the other images' indices: they take the photometric
-    level (``levels[i]`` set so)."""
+    ``levels[i] = "stereo"``; an image with no stereo depth takes its ``shore[i]`` depth's
+    level there (``"shoreline"``). Returns the other images' indices: they take the
+    photometric level (``levels[i]`` set so)."""
     from reflectdepth.mirror_stereo import stereo_level_factor
 
     depth = F.interpolate(depth_n, size=size, mode="bilinear", align_corners=False)
     sweep = []
     for i, found in enumerate(stereo):
-        factor = None
+        factor, source = None, "stereo"
+        if found is None and shore is not None and shore[i] is not None:
+            found, source = shore[i], "shoreline"
         if found is not None:
             factor = stereo_level_factor(depth[i, 0].float().cpu().numpy(), found)
         if factor is None:
@@ -210,7 +244,7 @@ def stereo_level_factors(
             levels[i] = "photometric"
         else:
             factors[i] = factor
-            levels[i] = "stereo"
+            levels[i] = source
     return sweep
 
 
@@ -249,19 +283,22 @@ def level_factors(
     distance: torch.Tensor,
     stereo: Sequence[np.ndarray | None],
     config: Mapping[str, Any],
+    shore: Sequence[np.ndarray | None] | None = None,
 ) -> tuple[torch.Tensor, list[str]]:
     """The level step of ``level`` ``"stereo"`` or ``"photometric"``: per image the factor
     ``(B, 1, 1, 1)`` for the network depth ``depth_n`` (B, 1, h, w) and the level each image
-    took. ``"stereo"`` takes the stereo depth's level where :func:`stereo_level_factors` finds
-    one, the photometric level (:func:`photometric_level_factors`, through ``normal`` (B, 3)
-    at ``distance`` (B,), the input-size water ``mask`` (B, 1, H, W) area-resized to network
-    size) elsewhere."""
+    took. ``"stereo"`` takes the stereo depth's level (or, without stereo, the ``shore``
+    depth's) where :func:`stereo_level_factors` finds one, the photometric level
+    (:func:`photometric_level_factors`, through ``normal`` (B, 3) at ``distance`` (B,), the
+    input-size water ``mask`` (B, 1, H, W) area-resized to network size) elsewhere."""
     b = depth_n.shape[0]
     factors = torch.ones_like(depth_n[:, :1, :1, :1])
     levels = [level] * b
     sweep = list(range(b))  # the images that take the photometric level
     if level == "stereo":
-        sweep = stereo_level_factors(depth_n, tuple(mask.shape[-2:]), stereo, factors, levels)
+        sweep = stereo_level_factors(
+            depth_n, tuple(mask.shape[-2:]), stereo, factors, levels, shore
+        )
     if sweep:
         mask_small = F.interpolate(mask.float(), size=x_n.shape[-2:], mode="area")
         factors[sweep] = photometric_level_factors(

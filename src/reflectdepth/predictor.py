@@ -53,6 +53,7 @@ from reflectdepth.predict_options import (
     PRECISIONS,
     REFINE_OBJECTIVES,
     RUNTIMES,
+    SHORELINE_MODES,
     TTA_MODES,
     bundle_defaults,
     check_threshold,
@@ -109,6 +110,12 @@ class Predictor:
             reflection's stereo depth of the dry pixels, :mod:`reflectdepth.mirror_stereo`,
             where the normal is the reflection's or given and 50 pixels match; the
             photometric level elsewhere).
+        shoreline: ``"on"``: the plane's depth at the waterline
+            (:func:`~reflectdepth.shoreline.shoreline_depth`) joins the stereo depth (where
+            it has no match) of the ``"stereo"`` level and fusion, and a photo with the pose
+            net's normal takes the shoreline's level (``level_source="shoreline"``) before
+            the photometric sweep; ``"off"``: the stereo depth alone. Bundles default to
+            :data:`~reflectdepth.predict_options.DEFAULT_SHORELINE`.
         refine: the objective of test-time refinement: ``"photometric"`` (the paper's loop,
             the training loss of :class:`~reflectdepth.training.depth.DepthSystem`) or
             ``"stereo"`` (:func:`~reflectdepth.training.adapt_objective.refine_depth_net`:
@@ -149,6 +156,7 @@ class Predictor:
         fuse: str = "none",
         depth_slope: float = 1.0,
         tta: str = "none",
+        shoreline: str = "off",
     ) -> None:
         missing = [name for name in ("depth", "pose") if name not in networks]
         if missing:
@@ -184,6 +192,7 @@ class Predictor:
         self.fuse = one_of("fuse", fuse, FUSE_SOURCES)
         self.depth_slope = predict_options.check_depth_slope(depth_slope)
         self.tta = one_of("tta", tta, TTA_MODES)
+        self.shoreline = one_of("shoreline", shoreline, SHORELINE_MODES)
         self.channels_last, self.compile = bool(channels_last), bool(compile)
         self._infer = self._inference_networks()
 
@@ -456,10 +465,15 @@ class Predictor:
             stereo: list[np.ndarray | None] = [None] * b
             if self.level == "stereo" or self.fuse == "stereo":
                 stereo = predict_steps.stereo_maps(x, mask, K, normal, distance, sources)
+            shore = [None] * b
+            if self.shoreline == "on" and (self.level == "stereo" or self.fuse == "stereo"):
+                shore = predict_steps.shoreline_maps(mask, K, normal, distance)
+                stereo = predict_steps.with_shoreline(stereo, shore)
             if self.level in ("photometric", "stereo"):
                 factors, levels = predict_steps.level_factors(
-                    self.level, depth_n, x_n, K_n, mask, normal, distance, stereo, self.config
-                )
+                    self.level, depth_n, x_n, K_n, mask, normal, distance, stereo, self.config,
+                    shore,
+                )  # fmt: skip
                 depth_n = depth_n * factors
                 level_factors = [float(f) for f in factors.flatten()]
             depth = F.interpolate(depth_n, size=(h, w), mode="bilinear", align_corners=False)

@@ -83,10 +83,19 @@ def add_model_args(p: argparse.ArgumentParser, precision: str = "fp32") -> None:
         "dry AbsRel about 2 %% lower on our scenes); none runs it once (the paper); "
         "default: the model's (flip unless its bundle says otherwise)",
     )  # fmt: skip
+    p.add_argument(
+        "--shoreline", choices=["on", "off"], default=None,
+        help="on: where the land meets the water (the dry pixels just above the water "
+        "mask's upper edges) its depth is the plane's; those pixels join the stereo depth of "
+        "--level stereo and --fuse stereo, and give the level of a photo whose plane is the "
+        "network's before the photometric sweep (under 1 ms; water AbsRel about 12 %% lower "
+        "on our scenes, findings §23); off: the stereo depth alone; default: the model's "
+        "(on unless its bundle says otherwise)",
+    )  # fmt: skip
 
 
 #: The prediction options the shared arguments above give (None = the model's default).
-PREDICT_CHOICES = ("plane", "level", "fuse", "depth_slope", "tta")
+PREDICT_CHOICES = ("plane", "level", "fuse", "depth_slope", "tta", "shoreline")
 
 
 def model_kwargs(args: argparse.Namespace) -> dict:
