@@ -533,3 +533,33 @@ def test_the_shipped_model_predicts_with_the_reflection_plane_and_stereo_level_b
     )  # fmt: skip
     fast = Predictor.from_weights(plane="network", level="network")
     assert (fast.plane, fast.level) == ("network", "network")
+
+
+def test_shoreline_targets_join_the_stereo_of_the_chosen_planes():
+    from reflectdepth.shoreline import shoreline_depth
+    from reflectdepth.training.config import AdaptConfig
+
+    n, h, w = 2, 32, 64
+    K = np.array([[50.0, 0.0, 31.5], [0.0, 50.0, 15.5], [0.0, 0.0, 1.0]], np.float32)
+    mask = np.zeros((n, 1, h, w), np.uint8)
+    mask[:, :, 24:] = 1
+    stereo = np.zeros((n, 1, h, w), np.float32)
+    stereo[:, 0, 22, :10] = 3.0  # a match on the shoreline's row keeps its own depth
+    tensors = {
+        "mask": torch.from_numpy(mask),
+        "K": torch.from_numpy(np.stack([K, K])),
+        "normal": torch.tensor([[0.0, 1.0, 0.0]] * n),
+        "stereo": torch.from_numpy(stereo),
+    }
+    info = [{"plane_source": "reflection"}, {"plane_source": "network"}]
+    prepared = PreparedPhotos(tensors, ["a.jpg", "b.jpg"], [], info)
+    shore = shoreline_depth(mask[0, 0] > 0, K, np.array([0.0, 1.0, 0.0]), 1.0)
+    assert (shore > 0).sum() == w and np.allclose(shore[22], 50.0 / (23 - 15.5))
+    got = prepared.with_shoreline(("reflection",)).tensors["stereo"].numpy()
+    np.testing.assert_array_equal(got[0, 0], np.where(stereo[0, 0] > 0, stereo[0, 0], shore))
+    np.testing.assert_array_equal(got[1], stereo[1])  # the pose net's plane: left alone
+    every = prepared.with_shoreline(("reflection", "network")).tensors["stereo"].numpy()
+    np.testing.assert_array_equal(every[1], got[0])
+    assert prepared.tensors["stereo"].numpy().max() == 3.0  # the original is not changed
+    with pytest.raises(UserError, match="shoreline_targets='some'"):
+        AdaptConfig(shoreline_targets="some").validate()

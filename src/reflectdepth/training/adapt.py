@@ -332,6 +332,11 @@ def adapt(
         own = [i.get("stereo_slope") for i in prepared.info]
         slopes = photo_slopes(own, measured, cfg.prior_slope_photo)
     prepared = prepared.with_prior_slope(slopes)
+    if cfg.shoreline_targets != "off":
+        planes = (
+            ("reflection",) if cfg.shoreline_targets == "reflection" else ("reflection", "network")
+        )
+        prepared = prepared.with_shoreline(planes)
     pl.seed_everything(cfg.seed, workers=True, verbose=False)
     system = AdaptSystem(cfg, nets["depth"].train(), nets["pose"].train())
     loss_before = mean_loss(system, prepared)

@@ -113,6 +113,22 @@ class PreparedPhotos:
         tensors = {**self.tensors, "prior": torch.from_numpy(scaled)}
         return PreparedPhotos(tensors, self.names, self.skipped, self.info)
 
+    def with_shoreline(self, planes: Sequence[str] = ("reflection",)) -> PreparedPhotos:
+        """A copy whose ``stereo`` targets also hold the plane's depth at each photo's
+        waterline where they have no match (:func:`reflectdepth.shoreline.shoreline_depth`
+        at network size, through the photo's ``normal`` at unit distance: camera heights),
+        for the photos whose ``plane_source`` is one of ``planes``."""
+        from reflectdepth.shoreline import shoreline_depth
+
+        stereo = self.tensors["stereo"].numpy().copy()
+        masks, Ks, normals = (self.tensors[k].numpy() for k in ("mask", "K", "normal"))
+        for i, meta in enumerate(self.info):
+            if meta.get("plane_source") in planes:
+                shore = shoreline_depth(masks[i, 0] > 0, Ks[i], normals[i], 1.0)
+                stereo[i, 0] = np.where(stereo[i, 0] > 0, stereo[i, 0], shore)
+        tensors = {**self.tensors, "stereo": torch.from_numpy(stereo)}
+        return PreparedPhotos(tensors, self.names, self.skipped, self.info)
+
     @classmethod
     def load(cls, path: Path) -> PreparedPhotos:
         from safetensors.torch import load_file

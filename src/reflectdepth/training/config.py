@@ -27,6 +27,8 @@ LOSS_VARIANTS = ("passim+l1", "ssim+l1", "l1")
 POSE_HEADS = ("free", "mirror")
 #: The depth levels a Predictor offers (reflectdepth.predict_options.LEVEL_SOURCES).
 PREDICT_LEVELS = ("network", "photometric", "stereo")
+#: ``AdaptConfig.shoreline_targets``: which photos' stereo targets take their waterline.
+SHORELINE_TARGETS = ("off", "reflection", "all")
 CHOICES: dict[str, tuple[str, ...]] = {
     "loss": LOSS_VARIANTS,
     "pose": POSE_HEADS,
@@ -343,6 +345,10 @@ class AdaptConfig(CommonConfig):
     # depth): "none" (one pass; what the recipe was chosen with) or "flip" (the flip average
     # that predict uses since session 18, findings §20 (c))
     prepare_tta: str = "none"
+    # the stereo term's targets also take the plane's depth at each photo's waterline
+    # (reflectdepth.shoreline; findings §23): "off", "reflection" (the photos whose plane is
+    # the reflection's) or "all" (the pose net's planes too)
+    shoreline_targets: str = "off"
     smoothness: float = 1e-3
     min_water_fraction: float = 0.01  # photos with less predicted water are skipped
     max_minutes: float = 25.0  # wall-clock budget of the whole command (prepare + train)
@@ -382,6 +388,11 @@ class AdaptConfig(CommonConfig):
             raise UserError(f"config max_minutes={self.max_minutes}: must be > 0")
         if self.prepare_tta not in ("none", "flip"):
             raise UserError(f"config prepare_tta={self.prepare_tta!r}: must be none or flip")
+        if self.shoreline_targets not in SHORELINE_TARGETS:
+            raise UserError(
+                f"config shoreline_targets={self.shoreline_targets!r}: must be one of "
+                f"{', '.join(SHORELINE_TARGETS)}"
+            )
         if self.prior_slope is not None and not self.prior_slope > 0:
             raise UserError(f"config prior_slope={self.prior_slope}: must be > 0 (or null)")
         if not 0.0 <= self.prior_slope_photo <= 1.0:
