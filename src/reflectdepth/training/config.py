@@ -28,7 +28,7 @@ POSE_HEADS = ("free", "mirror")
 #: The depth levels a Predictor offers (reflectdepth.predict_options.LEVEL_SOURCES).
 PREDICT_LEVELS = ("network", "photometric", "stereo")
 #: ``AdaptConfig.shoreline_targets``: which photos' stereo targets take their waterline.
-SHORELINE_TARGETS = ("off", "reflection", "all")
+SHORELINE_TARGETS = ("none", "reflection", "all")
 CHOICES: dict[str, tuple[str, ...]] = {
     "loss": LOSS_VARIANTS,
     "pose": POSE_HEADS,
@@ -346,9 +346,9 @@ class AdaptConfig(CommonConfig):
     # that predict uses since session 18, findings §20 (c))
     prepare_tta: str = "none"
     # the stereo term's targets also take the plane's depth at each photo's waterline
-    # (reflectdepth.shoreline; findings §23): "off", "reflection" (the photos whose plane is
+    # (reflectdepth.shoreline; findings §23): "none", "reflection" (the photos whose plane is
     # the reflection's) or "all" (the pose net's planes too)
-    shoreline_targets: str = "off"
+    shoreline_targets: str = "none"
     smoothness: float = 1e-3
     min_water_fraction: float = 0.01  # photos with less predicted water are skipped
     max_minutes: float = 25.0  # wall-clock budget of the whole command (prepare + train)
