@@ -20,8 +20,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from reflectdepth.intrinsics import pixel_rays
-
 __all__ = ["MIN_ANGLE_DEG", "shoreline_depth"]
 
 MIN_ANGLE_DEG = 2.0
@@ -59,18 +57,20 @@ def shoreline_depth(
     out = np.zeros((h, w), np.float32)
     if h < gap + 2:
         return out
-    n = np.asarray(normal, np.float64).reshape(3)
-    n = n / np.linalg.norm(n)
-    rays = pixel_rays(K, h, w)
-    denom = np.einsum("c,chw->hw", n, rays)
-    sin_depression = denom / np.linalg.norm(rays, axis=0)
-    usable = sin_depression >= np.sin(np.radians(min_angle_deg))
     dry = ~water
     # edge[v]: dry at v, water at v + 1, and dry from v - gap to v
-    edge = np.zeros((h, w), bool)
-    edge[gap : h - 1] = dry[gap : h - 1] & water[gap + 1 :] & usable[gap : h - 1]
+    edge = dry[gap : h - 1] & water[gap + 1 :]
     for k in range(1, gap + 1):
-        edge[gap : h - 1] &= dry[gap - k : h - 1 - k]
+        edge &= dry[gap - k : h - 1 - k]
     rows, cols = np.nonzero(edge)
-    out[rows - gap, cols] = (distance / denom[rows, cols]).astype(np.float32)
+    rows = rows + gap  # the edge's own dry pixel
+    # the rays of those pixels only (pixel_rays' closed form; unit z)
+    K = np.asarray(K, np.float64)
+    y = (rows - K[1, 2]) / K[1, 1]
+    x = (cols - K[0, 2] - K[0, 1] * y) / K[0, 0]
+    n = np.asarray(normal, np.float64).reshape(3)
+    n = n / np.linalg.norm(n)
+    denom = n[0] * x + n[1] * y + n[2]
+    usable = denom >= np.sin(np.radians(min_angle_deg)) * np.sqrt(x * x + y * y + 1.0)
+    out[rows[usable] - gap, cols[usable]] = (distance / denom[usable]).astype(np.float32)
     return out
