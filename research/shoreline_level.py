@@ -13,7 +13,9 @@ the shipped model and its defaults otherwise):
   (``exp median(ln z_plane − ln z_net)`` over >= 50 shoreline pixels) instead of the sweep;
 * ``V2``: the shoreline pixels join the stereo depth (where it has no match) for the level
   and the fusion of the photos whose plane is the reflection's;
-* ``V3``: ``V1`` and ``V2`` — adopted: the library's ``shoreline="on"`` (the default since).
+* ``V3``: ``V1`` and ``V2`` — adopted: the library's ``shoreline="on"`` (the default since);
+* ``V4``: ``V3``, and a photo whose plane is the pose net's is fused with its shoreline
+  pixels too (the library's ``shoreline="on"`` with its fusion step patched).
 
 Rule, written before the runs: over ``--data`` (``/tmp/sel_v1 /tmp/sel_v2 /tmp/pl_v2b``,
 ``--split all``) × the inputs ``none``, ``jpeg 30`` and ``noise`` of
@@ -22,6 +24,11 @@ with the lowest mean water AbsRel; adopt it if that is >= 0.002 below ``V0``'s, 
 entire and non-reflective AbsRel are not higher than ``V0``'s by more than 0.0005, and on the
 clean inputs alone its mean entire AbsRel is not higher either. `dev/` is measured once
 afterwards, whatever the outcome.
+
+Rule for ``V4``, written before its run (session 20, after V3's adoption): against ``V3`` over
+the same 9 evaluations, adopt it if its mean water AbsRel is >= 0.001 lower, its mean entire
+and non-reflective not higher by more than 0.0005, and its clean inputs' mean entire not
+higher.
 
     .venv/bin/python research/shoreline_level.py --data /tmp/sel_v1 /tmp/sel_v2 /tmp/pl_v2b
     .venv/bin/python research/shoreline_level.py --data ../shared/foreign/dev --split test \\
@@ -49,6 +56,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 _STEREO = mirror_stereo.mirror_stereo_depth
 _SWEEP = lean.LeanPredictor._photometric_factor
+_FUSION = lean.LeanPredictor._fusion_depth
 TOOK_SHORE = [0]
 
 
@@ -73,16 +81,24 @@ def _stereo_and_shore(image, water, K, normal, *args, distance=1.0, **kwargs):
     return dataclasses.replace(found, depth=np.where(found.depth > 0, found.depth, shore))
 
 
+def _fuse_shore_alone(stereo, shore):
+    """``V4``: the shoreline's pixels are fused where the photo has no stereo depth."""
+    return stereo if stereo is not None else shore
+
+
 def use(variant: str) -> None:
-    """Patch the predictor's steps for ``variant``."""
+    """Patch the predictor's steps for ``variant`` (``V4`` patches the ``shoreline="on"``
+    predictor's fusion, the others the ``"off"`` one's level and stereo)."""
     lean.LeanPredictor._photometric_factor = _shore_level if variant in ("V1", "V3") else _SWEEP
     mirror_stereo.mirror_stereo_depth = _stereo_and_shore if variant in ("V2", "V3") else _STEREO
+    fusion = _fuse_shore_alone if variant == "V4" else _FUSION
+    lean.LeanPredictor._fusion_depth = staticmethod(fusion)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--data", nargs="+", required=True)
-    ap.add_argument("--variants", nargs="+", default=["V0", "V1", "V2", "V3"])
+    ap.add_argument("--variants", nargs="+", default=["V0", "V1", "V2", "V3", "V4"])
     ap.add_argument("--inputs", nargs="+", default=["none", "jpeg 30", "noise"])
     ap.add_argument("--weights")
     ap.add_argument("--split", default="all")
@@ -92,13 +108,15 @@ def main() -> None:
 
     from reflectdepth.evaluation import evaluate
 
-    predictor = lean.LeanPredictor.from_weights(args.weights, shoreline="off")
+    make = lean.LeanPredictor.from_weights
+    predictors = {mode: make(args.weights, shoreline=mode) for mode in ("off", "on")}
     print("| set | input | variant | entire | non-refl. | water | shoreline level |")
     print("|---|---|---|---|---|---|---|")
     for data in args.data:
         for name in args.inputs:
-            wrapped = PerturbedPredictor(predictor, PERTURBATIONS[name])
             for variant in args.variants:
+                predictor = predictors["on" if variant == "V4" else "off"]
+                wrapped = PerturbedPredictor(predictor, PERTURBATIONS[name])
                 use(variant)
                 TOOK_SHORE[0] = 0
                 split = None if args.split == "all" else args.split

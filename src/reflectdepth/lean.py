@@ -436,11 +436,12 @@ class LeanPredictor:
             level_factor = float(np.float32(factor))
         depth = resize_bilinear(depth_n, w, h)
         fused = 0
-        if self.fuse == "stereo" and stereo is not None and (stereo > 0).any():
+        sparse = self._fusion_depth(stereo, shore)
+        if self.fuse == "stereo" and sparse is not None and (sparse > 0).any():
             from reflectdepth.mirror_stereo import stereo_correction
 
-            depth = stereo_correction(depth, stereo)
-            fused = int((stereo > 0).sum())
+            depth = stereo_correction(depth, sparse)
+            fused = int((sparse > 0).sum())
         plane = np.minimum(plane_depth(normal, distance, K32, h, w), np.float32(self.max_depth))
         completed = np.where(water & (plane > 0), plane, depth)
         unit = predict_options.output_unit(camera_height, distance, self.unit_description)
@@ -463,6 +464,14 @@ class LeanPredictor:
             fused_pixels=fused,
             level_factor=level_factor,
         )
+
+    @staticmethod
+    def _fusion_depth(stereo: np.ndarray | None, shore: np.ndarray | None) -> np.ndarray | None:
+        """The sparse depth (H, W; 0 = none) that ``fuse="stereo"`` corrects towards: the
+        stereo depth (with the shoreline's pixels), ``None`` for a photo whose plane is the
+        pose net's (no stereo; its ``shore`` is not fused)."""
+        del shore
+        return stereo
 
     def _photometric_factor(
         self,
