@@ -15,7 +15,11 @@ the shipped model and its defaults otherwise):
   and the fusion of the photos whose plane is the reflection's;
 * ``V3``: ``V1`` and ``V2`` — adopted: the library's ``shoreline="on"`` (the default since);
 * ``V4``: ``V3``, and a photo whose plane is the pose net's is fused with its shoreline
-  pixels too (the library's ``shoreline="on"`` with its fusion step patched).
+  pixels too (the library's ``shoreline="on"`` with its fusion step patched);
+* ``V5``: ``V3``, but a photo with stereo takes its level from its shoreline pixels alone
+  (where it has 50), the fusion from both;
+* ``V6``: ``V3``, but where a photo has both, its level is the geometric mean of the stereo
+  depth's level and the shoreline's (each source one vote, however many pixels it has).
 
 Rule, written before the runs: over ``--data`` (``/tmp/sel_v1 /tmp/sel_v2 /tmp/pl_v2b``,
 ``--split all``) × the inputs ``none``, ``jpeg 30`` and ``noise`` of
@@ -29,6 +33,9 @@ Rule for ``V4``, written before its run (session 20, after V3's adoption): again
 the same 9 evaluations, adopt it if its mean water AbsRel is >= 0.001 lower, its mean entire
 and non-reflective not higher by more than 0.0005, and its clean inputs' mean entire not
 higher.
+
+Rule for ``V5`` and ``V6``, written before their run (session 20): the same clauses against
+``V3``; of two that pass, the lower mean water.
 
     .venv/bin/python research/shoreline_level.py --data /tmp/sel_v1 /tmp/sel_v2 /tmp/pl_v2b
     .venv/bin/python research/shoreline_level.py --data ../shared/foreign/dev --split test \\
@@ -48,7 +55,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from reflectdepth import lean, mirror_stereo
+from reflectdepth import lean, mirror_stereo, shoreline
 from reflectdepth.intrinsics import scale_K
 from reflectdepth.shoreline import shoreline_depth
 
@@ -86,6 +93,36 @@ def _fuse_shore_alone(stereo, shore):
     return stereo if stereo is not None else shore
 
 
+_SHORE_FN = shoreline.shoreline_depth
+_LEVEL_FN = mirror_stereo.stereo_level_factor
+LAST_SHORE: list = [None]
+
+
+def _remember_shore(*args, **kwargs):
+    """The predictor's shoreline map, kept for the level patches of ``V5`` / ``V6``."""
+    LAST_SHORE[0] = _SHORE_FN(*args, **kwargs)
+    return LAST_SHORE[0]
+
+
+def _level_by(variant: str):
+    """``V5`` / ``V6``: the level of a union map (stereo + shoreline) from its parts."""
+
+    def level(depth, sparse, min_pixels=50):
+        union = _LEVEL_FN(depth, sparse, min_pixels)
+        shore = LAST_SHORE[0]
+        if shore is None or sparse is shore:  # no stereo: the shoreline's level
+            return union
+        own = _LEVEL_FN(depth, shore, min_pixels)
+        stereo = _LEVEL_FN(depth, np.where(shore > 0, 0.0, sparse), min_pixels)
+        if own is None:
+            return union
+        if variant == "V5":
+            return own
+        return union if stereo is None else float(np.sqrt(own * stereo))
+
+    return level
+
+
 def use(variant: str) -> None:
     """Patch the predictor's steps for ``variant`` (``V4`` patches the ``shoreline="on"``
     predictor's fusion, the others the ``"off"`` one's level and stereo)."""
@@ -93,6 +130,8 @@ def use(variant: str) -> None:
     mirror_stereo.mirror_stereo_depth = _stereo_and_shore if variant in ("V2", "V3") else _STEREO
     fusion = _fuse_shore_alone if variant == "V4" else _FUSION
     lean.LeanPredictor._fusion_depth = staticmethod(fusion)
+    shoreline.shoreline_depth = _remember_shore if variant in ("V5", "V6") else _SHORE_FN
+    mirror_stereo.stereo_level_factor = _level_by(variant) if variant in ("V5", "V6") else _LEVEL_FN
 
 
 def main() -> None:
@@ -115,7 +154,7 @@ def main() -> None:
     for data in args.data:
         for name in args.inputs:
             for variant in args.variants:
-                predictor = predictors["on" if variant == "V4" else "off"]
+                predictor = predictors["on" if variant in ("V4", "V5", "V6") else "off"]
                 wrapped = PerturbedPredictor(predictor, PERTURBATIONS[name])
                 use(variant)
                 TOOK_SHORE[0] = 0
