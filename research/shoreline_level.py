@@ -6,18 +6,20 @@ dry depth's level beside the plane (§16, §20, §21). The level comes from the 
 stereo depth where it has 50 matches, else from the photometric sweep (10 of `dev/`'s 40
 photos, whose water is the worst). The dry pixels just above the mask's upper edges touch
 the water, so there the plane itself gives their depth. Variants (the torch-free predictor,
-the shipped model and its defaults otherwise):
+the shipped model and its defaults otherwise; every variant patches the steps of the
+``shoreline="off"`` predictor, so the script reproduces its figures whatever the default):
 
 * ``V0``: the predictor before §23 (``shoreline="off"``);
 * ``V1``: a photo without a stereo level takes the shoreline's level
   (``exp median(ln z_plane − ln z_net)`` over >= 50 shoreline pixels) instead of the sweep;
 * ``V2``: the shoreline pixels join the stereo depth (where it has no match) for the level
   and the fusion of the photos whose plane is the reflection's;
-* ``V3``: ``V1`` and ``V2`` — adopted: the library's ``shoreline="on"`` (the default since);
+* ``V3``: ``V1`` and ``V2`` (adopted first: the library's ``shoreline="on"`` between
+  48aa8f4 and V5's adoption);
 * ``V4``: ``V3``, and a photo whose plane is the pose net's is fused with its shoreline
-  pixels too (the library's ``shoreline="on"`` with its fusion step patched);
+  pixels too;
 * ``V5``: ``V3``, but a photo with stereo takes its level from its shoreline pixels alone
-  (where it has 50), the fusion from both;
+  (where it has 50), the fusion from both — adopted: the library's ``shoreline="on"`` since;
 * ``V6``: ``V3``, but where a photo has both, its level is the geometric mean of the stereo
   depth's level and the shoreline's (each source one vote, however many pixels it has).
 
@@ -55,7 +57,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from reflectdepth import lean, mirror_stereo, shoreline
+from reflectdepth import lean, mirror_stereo
 from reflectdepth.intrinsics import scale_K
 from reflectdepth.shoreline import shoreline_depth
 
@@ -64,7 +66,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 _STEREO = mirror_stereo.mirror_stereo_depth
 _SWEEP = lean.LeanPredictor._photometric_factor
 _FUSION = lean.LeanPredictor._fusion_depth
+_LEVEL_FN = mirror_stereo.stereo_level_factor
 TOOK_SHORE = [0]
+LAST_SHORE: list = [None]  # the photo's shoreline map, for the V4-V6 patches
 
 
 def _shore_level(self, x_n, water, K_n, normal, distance, depth_n):
@@ -72,7 +76,7 @@ def _shore_level(self, x_n, water, K_n, normal, distance, depth_n):
     h, w = water.shape
     h_n, w_n = depth_n.shape
     K = scale_K(np.asarray(K_n, np.float64), w / w_n, h / h_n)
-    shore = shoreline_depth(water, K, normal, distance)
+    shore = LAST_SHORE[0] = shoreline_depth(water, K, normal, distance)
     depth = cv2.resize(depth_n, (w, h), interpolation=cv2.INTER_LINEAR)
     factor = mirror_stereo.stereo_level_factor(depth, shore)
     if factor is None:
@@ -84,24 +88,13 @@ def _shore_level(self, x_n, water, K_n, normal, distance, depth_n):
 def _stereo_and_shore(image, water, K, normal, *args, distance=1.0, **kwargs):
     """``V2``: the stereo depth with the shoreline pixels where it has no match."""
     found = _STEREO(image, water, K, normal, *args, distance=distance, **kwargs)
-    shore = shoreline_depth(np.asarray(water, bool), K, normal, distance)
+    shore = LAST_SHORE[0] = shoreline_depth(np.asarray(water, bool), K, normal, distance)
     return dataclasses.replace(found, depth=np.where(found.depth > 0, found.depth, shore))
 
 
 def _fuse_shore_alone(stereo, shore):
     """``V4``: the shoreline's pixels are fused where the photo has no stereo depth."""
-    return stereo if stereo is not None else shore
-
-
-_SHORE_FN = shoreline.shoreline_depth
-_LEVEL_FN = mirror_stereo.stereo_level_factor
-LAST_SHORE: list = [None]
-
-
-def _remember_shore(*args, **kwargs):
-    """The predictor's shoreline map, kept for the level patches of ``V5`` / ``V6``."""
-    LAST_SHORE[0] = _SHORE_FN(*args, **kwargs)
-    return LAST_SHORE[0]
+    return stereo if stereo is not None else LAST_SHORE[0]
 
 
 def _level_by(variant: str):
@@ -124,20 +117,22 @@ def _level_by(variant: str):
 
 
 def use(variant: str) -> None:
-    """Patch the predictor's steps for ``variant`` (``V4`` patches the ``shoreline="on"``
-    predictor's fusion, the others the ``"off"`` one's level and stereo)."""
-    lean.LeanPredictor._photometric_factor = _shore_level if variant in ("V1", "V3") else _SWEEP
-    mirror_stereo.mirror_stereo_depth = _stereo_and_shore if variant in ("V2", "V3") else _STEREO
+    """Patch the ``shoreline="off"`` predictor's steps for ``variant`` (V4-V6 are V3 with one
+    more patch)."""
+    on_v3 = variant in ("V3", "V4", "V5", "V6")
+    lean.LeanPredictor._photometric_factor = _shore_level if on_v3 or variant == "V1" else _SWEEP
+    stereo = _stereo_and_shore if on_v3 or variant == "V2" else _STEREO
+    mirror_stereo.mirror_stereo_depth = stereo
     fusion = _fuse_shore_alone if variant == "V4" else _FUSION
     lean.LeanPredictor._fusion_depth = staticmethod(fusion)
-    shoreline.shoreline_depth = _remember_shore if variant in ("V5", "V6") else _SHORE_FN
     mirror_stereo.stereo_level_factor = _level_by(variant) if variant in ("V5", "V6") else _LEVEL_FN
+    LAST_SHORE[0] = None
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--data", nargs="+", required=True)
-    ap.add_argument("--variants", nargs="+", default=["V0", "V1", "V2", "V3", "V4"])
+    ap.add_argument("--variants", nargs="+", default=["V0", "V1", "V2", "V3", "V4", "V5", "V6"])
     ap.add_argument("--inputs", nargs="+", default=["none", "jpeg 30", "noise"])
     ap.add_argument("--weights")
     ap.add_argument("--split", default="all")
@@ -147,14 +142,12 @@ def main() -> None:
 
     from reflectdepth.evaluation import evaluate
 
-    make = lean.LeanPredictor.from_weights
-    predictors = {mode: make(args.weights, shoreline=mode) for mode in ("off", "on")}
+    predictor = lean.LeanPredictor.from_weights(args.weights, shoreline="off")
     print("| set | input | variant | entire | non-refl. | water | shoreline level |")
     print("|---|---|---|---|---|---|---|")
     for data in args.data:
         for name in args.inputs:
             for variant in args.variants:
-                predictor = predictors["on" if variant in ("V4", "V5", "V6") else "off"]
                 wrapped = PerturbedPredictor(predictor, PERTURBATIONS[name])
                 use(variant)
                 TOOK_SHORE[0] = 0

@@ -446,13 +446,14 @@ def rendered():
 
 def test_stereo_level_gives_the_dry_depth_the_reflections_level(rendered):
     scene = rendered
-    stereo = Predictor.from_weights(plane="reflection", level="stereo")
-    pred = stereo.predict(scene.rgb, K=scene.K)
-    assert pred.plane_source == "reflection" and pred.level_source == "stereo"
-    assert pred.to_json()["depth_level"] == "stereo"
-    dry = (~scene.mask) & (scene.depth > 0) & (pred.network_depth > 0)
-    ratio = np.median(pred.network_depth[dry] / (scene.depth[dry] / scene.plane_distance))
-    assert 0.85 < ratio < 1.15  # camera heights, without any scaling fitted
+    for shoreline, level in (("off", "stereo"), ("on", "shoreline")):
+        stereo = Predictor.from_weights(plane="reflection", level="stereo", shoreline=shoreline)
+        pred = stereo.predict(scene.rgb, K=scene.K)
+        assert pred.plane_source == "reflection" and pred.level_source == level
+        assert pred.to_json()["depth_level"] == level
+        dry = (~scene.mask) & (scene.depth > 0) & (pred.network_depth > 0)
+        ratio = np.median(pred.network_depth[dry] / (scene.depth[dry] / scene.plane_distance))
+        assert 0.85 < ratio < 1.15  # camera heights, without any scaling fitted
     # no stereo through the pose net's plane: the shoreline's level, or without it the sweep
     network = {"plane": "network", "level": "stereo"}
     fallback = Predictor.from_weights(**network).predict(scene.rgb, K=scene.K)

@@ -128,7 +128,7 @@ def test_photo_with_the_networks_plane_takes_the_shoreline_level(
     np.testing.assert_allclose(got.depth[scene.mask], before.depth[scene.mask], rtol=1e-6)
 
 
-def test_shoreline_joins_the_stereo_depth_of_a_given_plane(tiny_model):
+def test_shoreline_levels_and_joins_the_stereo_depth_of_a_given_plane(tiny_model):
     from reflectdepth.data.synth import render_scene
     from reflectdepth.predictor import Predictor
 
@@ -139,7 +139,13 @@ def test_shoreline_joins_the_stereo_depth_of_a_given_plane(tiny_model):
     off = Predictor.from_weights(tiny_model, shoreline="off", **options).predict(
         scene.rgb, **kwargs
     )
-    assert on.level_source == off.level_source == "stereo"
+    assert (on.level_source, off.level_source) == ("shoreline", "stereo")
+    # before any fusion, the level puts the land on the plane at the waterline
+    level_only = Predictor.from_weights(
+        tiny_model, shoreline="on", level="stereo", fuse="none", tta="none"
+    ).predict(scene.rgb, **kwargs)
+    assert level_only.level_source == "shoreline"
+    assert abs(_shore_level_ratio(level_only) - 1) < 1e-4
     shore = shoreline_depth(scene.mask, on.K, on.normal, on.distance)
     assert on.fused_pixels > off.fused_pixels  # the shoreline's pixels were fused too
     assert on.fused_pixels <= off.fused_pixels + int((shore > 0).sum())

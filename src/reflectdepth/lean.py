@@ -423,12 +423,12 @@ class LeanPredictor:
                 from reflectdepth.mirror_stereo import stereo_level_factor
 
                 depth_up = resize_bilinear(depth_n, w, h)
-                if stereo is not None:
-                    factor = stereo_level_factor(depth_up, stereo)
-                else:  # the network's plane: the shoreline's level before the sweep
+                if shore is not None:  # the waterline first, then the stereo depth
                     factor = stereo_level_factor(depth_up, shore)
                     if factor is not None:
                         level = "shoreline"
+                if factor is None and stereo is not None:
+                    factor = stereo_level_factor(depth_up, stereo)
             if factor is None:
                 level = "photometric"
                 factor = self._photometric_factor(x_n, water, K_n, normal, distance, depth_n)

@@ -31,9 +31,9 @@ TTA_MODES = ("none", "flip")
 #: fresh scenes the dry AbsRel 0.1359 -> 0.1330, entire 0.1007 -> 0.0981).
 DEFAULT_TTA = "flip"
 #: ``shoreline="on"``: the plane's depth at the waterline (:mod:`reflectdepth.shoreline`)
-#: joins the stereo depth of the level and the fusion, and gives the level of a photo with
-#: no stereo level before the photometric sweep (findings section 23: on our scenes x 3
-#: inputs the mean water AbsRel 0.0957 -> 0.0842, entire 0.1196 -> 0.1144).
+#: gives the dry depth's level before the stereo depth and the photometric sweep, and joins
+#: the stereo depth of the fusion (findings section 23: on our scenes x 3 inputs the mean
+#: water AbsRel 0.0957 -> 0.0720, entire 0.1196 -> 0.1096).
 SHORELINE_MODES = ("off", "on")
 #: ``shoreline`` of a bundle that names none.
 DEFAULT_SHORELINE = "on"

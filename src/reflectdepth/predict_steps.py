@@ -226,19 +226,20 @@ def stereo_level_factors(
     """``level="stereo"``: put in ``factors[i]`` (B, 1, 1, 1) the factor that gives the
     network depth ``depth_n`` (B, 1, h, w; resized to ``size`` = (H, W)) the level of the
     image's stereo depth ``stereo[i]`` (H, W) where it has at least 50 matched pixels, and set
-    ``levels[i] = "stereo"``; an image with no stereo depth takes its ``shore[i]`` depth's
-    level there (``"shoreline"``). Returns the other images' indices: they take the
-    photometric level (``levels[i]`` set so)."""
+    ``levels[i] = "stereo"``; an image with a ``shore[i]`` depth (the waterline) of at least
+    50 pixels takes that depth's level first (``"shoreline"``). Returns the other images'
+    indices: they take the photometric level (``levels[i]`` set so)."""
     from reflectdepth.mirror_stereo import stereo_level_factor
 
     depth = F.interpolate(depth_n, size=size, mode="bilinear", align_corners=False)
     sweep = []
     for i, found in enumerate(stereo):
         factor, source = None, "stereo"
-        if found is None and shore is not None and shore[i] is not None:
-            found, source = shore[i], "shoreline"
-        if found is not None:
-            factor = stereo_level_factor(depth[i, 0].float().cpu().numpy(), found)
+        depth_i = depth[i, 0].float().cpu().numpy()
+        if shore is not None and shore[i] is not None:
+            factor, source = stereo_level_factor(depth_i, shore[i]), "shoreline"
+        if factor is None and found is not None:
+            factor, source = stereo_level_factor(depth_i, found), "stereo"
         if factor is None:
             sweep.append(i)
             levels[i] = "photometric"
@@ -287,8 +288,8 @@ def level_factors(
 ) -> tuple[torch.Tensor, list[str]]:
     """The level step of ``level`` ``"stereo"`` or ``"photometric"``: per image the factor
     ``(B, 1, 1, 1)`` for the network depth ``depth_n`` (B, 1, h, w) and the level each image
-    took. ``"stereo"`` takes the stereo depth's level (or, without stereo, the ``shore``
-    depth's) where :func:`stereo_level_factors` finds one, the photometric level
+    took. ``"stereo"`` takes the ``shore`` depth's level, else the stereo depth's, where
+    :func:`stereo_level_factors` finds one, the photometric level
     (:func:`photometric_level_factors`, through ``normal`` (B, 3) at ``distance`` (B,), the
     input-size water ``mask`` (B, 1, H, W) area-resized to network size) elsewhere."""
     b = depth_n.shape[0]

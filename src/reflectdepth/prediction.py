@@ -46,9 +46,8 @@ class Prediction:
             ``"photometric"`` (rescaled to the photo's level,
             :mod:`reflectdepth.reflection_level`), ``"stereo"`` (rescaled to the median
             of the reflection's stereo depth, :mod:`reflectdepth.mirror_stereo`, with the
-            shoreline's pixels where it has no match) or ``"shoreline"`` (the network's
-            plane: rescaled to the plane's depth at the waterline,
-            :mod:`reflectdepth.shoreline`).
+            shoreline's pixels where it has no match) or ``"shoreline"`` (rescaled to the
+            plane's depth at the waterline, :mod:`reflectdepth.shoreline`).
         level_factor: the factor that step applied to the depth net's output (1 for
             ``"network"``; ``network_depth`` includes it).
         fused_pixels: dry pixels whose stereo (or shoreline) depth corrected the network

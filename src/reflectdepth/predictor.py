@@ -110,11 +110,12 @@ class Predictor:
             reflection's stereo depth of the dry pixels, :mod:`reflectdepth.mirror_stereo`,
             where the normal is the reflection's or given and 50 pixels match; the
             photometric level elsewhere).
-        shoreline: ``"on"``: the plane's depth at the waterline
-            (:func:`~reflectdepth.shoreline.shoreline_depth`) joins the stereo depth (where
-            it has no match) of the ``"stereo"`` level and fusion, and a photo with the pose
-            net's normal takes the shoreline's level (``level_source="shoreline"``) before
-            the photometric sweep; ``"off"``: the stereo depth alone. Bundles default to
+        shoreline: ``"on"``: the ``"stereo"`` level is the plane's depth at the waterline's
+            (:func:`~reflectdepth.shoreline.shoreline_depth`, ``level_source="shoreline"``)
+            where it has 50 pixels, whatever the plane's source, else the stereo depth's with
+            the waterline's pixels, else the photometric sweep's; the fusion takes the
+            stereo depth with the waterline's pixels where it has no match. ``"off"``: the
+            stereo depth alone. Bundles default to
             :data:`~reflectdepth.predict_options.DEFAULT_SHORELINE`.
         refine: the objective of test-time refinement: ``"photometric"`` (the paper's loop,
             the training loss of :class:`~reflectdepth.training.depth.DepthSystem`) or

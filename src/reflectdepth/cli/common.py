@@ -86,11 +86,11 @@ def add_model_args(p: argparse.ArgumentParser, precision: str = "fp32") -> None:
     p.add_argument(
         "--shoreline", choices=["on", "off"], default=None,
         help="on: where the land meets the water (the dry pixels just above the water "
-        "mask's upper edges) its depth is the plane's; those pixels join the stereo depth of "
-        "--level stereo and --fuse stereo, and give the level of a photo whose plane is the "
-        "network's before the photometric sweep (under 1 ms; water AbsRel about 12 %% lower "
-        "on our scenes, findings §23); off: the stereo depth alone; default: the model's "
-        "(on unless its bundle says otherwise)",
+        "mask's upper edges) its depth is the plane's; --level stereo takes the dry depth's "
+        "level from those pixels first (then from the stereo depth, then the photometric "
+        "sweep) and --fuse stereo corrects towards them too (under 1 ms; water AbsRel about "
+        "25 %% lower on our scenes, findings §23); off: the stereo depth alone; default: the "
+        "model's (on unless its bundle says otherwise)",
     )  # fmt: skip
 
 
