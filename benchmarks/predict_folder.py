@@ -105,7 +105,9 @@ def cli_runs(weights: Path, folder: Path, out: Path, num: int) -> list:
             wall = time.perf_counter() - t0
             used = resolve_precision(precision, "cpu", runtime)
             label = f"{precision} (= {used})" if precision == "auto" else precision
-            rows.append([allocator, runtime, label, num, f"{wall:.1f}", f"{wall / num * 1e3:.0f}"])
+            rows.append(
+                [allocator, runtime, label, num, f"{wall:.1f}", f"{wall / num * 1e3:.0f}"]
+            )
             print(rows[-1], file=sys.stderr, flush=True)
     return rows
 

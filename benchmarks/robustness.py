@@ -109,11 +109,8 @@ def main() -> None:
             "seconds": time.time() - t0,
         }
         r = rows[name]
-        print(
-            f"| {name} | {r['entire']:.3f} | {r['non_reflective']:.3f} | {r['water']:.3f} | "
-            f"{100 * r['seg_precision']:.1f} % | {100 * r['seg_recall']:.1f} % |",
-            flush=True,
-        )
+        print(f"| {name} | {r['entire']:.3f} | {r['non_reflective']:.3f} | {r['water']:.3f} | "
+              f"{100 * r['seg_precision']:.1f} % | {100 * r['seg_recall']:.1f} % |", flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps({"args": vars(args), "rows": rows}, indent=1))
 

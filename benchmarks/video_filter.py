@@ -49,7 +49,8 @@ MODES = ("none", "plane", "plane+level")
 TIMED = {
     "the defaults": [],
     "--temporal-filter none": ["--temporal-filter", "none"],
-    "--plane network --level network --fuse none --tta none (the paper's inference)": _report.PAPER_INFERENCE,
+    "--plane network --level network --fuse none --tta none (the paper's inference)":
+        _report.PAPER_INFERENCE,
 }
 """The timing runs: ``predict`` options."""
 PATHS = ("boat", "tripod")

@@ -83,13 +83,8 @@ def main() -> None:
             far = matched_inverse_depth(cost, mask, inv, args.tau)
         arg = float(offsets[int(sc.argmin())])
         rows.append(
-            {
-                "scene": s["name"],
-                "pitch_deg": pitch,
-                "argmin_offset": arg,
-                "scores": sc.tolist(),
-                "matched_inverse_depth": far.tolist(),
-            }
+            {"scene": s["name"], "pitch_deg": pitch, "argmin_offset": arg, "scores": sc.tolist(),
+             "matched_inverse_depth": far.tolist()}
         )
         print(f"{s['name']:<14} {pitch:5.1f}  {arg:+6.0f}  " + " ".join(f"{v:6.3f}" for v in sc))
     mean = torch.tensor([r["scores"] for r in rows]).mean(0)

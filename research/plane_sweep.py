@@ -304,8 +304,9 @@ def main() -> None:
         )
     print(
         f"mean over {len(totals['constant'])} scenes of the paper-protocol AbsRel "
-        "(median-scaled, non-water): "
-        + ", ".join(f"{k} {sum(v) / len(v):.3f}" for k, v in totals.items() if v)
+        "(median-scaled, non-water): " + ", ".join(
+            f"{k} {sum(v) / len(v):.3f}" for k, v in totals.items() if v
+        )
     )
 
 
