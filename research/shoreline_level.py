@@ -59,7 +59,7 @@ import numpy as np
 
 from reflectdepth import lean, mirror_stereo
 from reflectdepth.intrinsics import scale_K
-from reflectdepth.shoreline import shoreline_depth
+from reflectdepth.shoreline import shoreline_depth, with_shoreline
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
@@ -89,7 +89,7 @@ def _stereo_and_shore(image, water, K, normal, *args, distance=1.0, **kwargs):
     """``V2``: the stereo depth with the shoreline pixels where it has no match."""
     found = _STEREO(image, water, K, normal, *args, distance=distance, **kwargs)
     shore = LAST_SHORE[0] = shoreline_depth(np.asarray(water, bool), K, normal, distance)
-    return dataclasses.replace(found, depth=np.where(found.depth > 0, found.depth, shore))
+    return dataclasses.replace(found, depth=with_shoreline(found.depth, shore))
 
 
 def _fuse_shore_alone(stereo, shore):

@@ -9,6 +9,16 @@ from reflectdepth import io
 W, H = 96, 64
 
 
+def bundle_with_predict(model, path, predict):
+    """A copy of the weights bundle ``model`` at ``path`` whose JSON's ``"predict"`` entry is
+    ``predict`` (the bundle's own prediction defaults); returns ``path``."""
+    config = json.loads(model.with_suffix(".json").read_text())
+    config["predict"] = predict
+    path.write_bytes(model.read_bytes())
+    path.with_suffix(".json").write_text(json.dumps(config))
+    return path
+
+
 def write_dataset(root, num=3, heights=True, seed=0):
     """A tiny dataset in the DESIGN §4 layout: a wall above a level water plane."""
     rng = np.random.default_rng(seed)

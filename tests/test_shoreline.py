@@ -152,17 +152,13 @@ def test_shoreline_levels_and_joins_the_stereo_depth_of_a_given_plane(tiny_model
 
 
 def test_bundles_default_to_the_shoreline(tiny_model, tmp_path):
-    import json
+    from helpers import bundle_with_predict
 
     from reflectdepth.errors import UserError
     from reflectdepth.predictor import Predictor
 
     assert Predictor.from_weights(tiny_model).shoreline == "on"
-    config = json.loads(tiny_model.with_suffix(".json").read_text())
-    config["predict"] = {"shoreline": "off"}
-    bundle = tmp_path / "off.safetensors"
-    bundle.write_bytes(tiny_model.read_bytes())
-    bundle.with_suffix(".json").write_text(json.dumps(config))
+    bundle = bundle_with_predict(tiny_model, tmp_path / "off.safetensors", {"shoreline": "off"})
     assert Predictor.from_weights(bundle).shoreline == "off"
     assert Predictor.from_weights(bundle, shoreline="on").shoreline == "on"
     with pytest.raises(UserError, match="shoreline must be one of off, on"):

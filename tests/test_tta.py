@@ -1,9 +1,8 @@
 """Test-time flip averaging of the depth net (``tta="flip"``, findings section 20)."""
 
-import json
-
 import numpy as np
 import pytest
+from helpers import bundle_with_predict
 
 from reflectdepth.data.synth import render_scene
 from reflectdepth.errors import UserError
@@ -34,11 +33,7 @@ def test_flip_averaging_is_the_mean_of_the_two_views_and_left_right_equivariant(
 
 def test_bundles_default_to_flip_unless_they_say_otherwise(tiny_model, tmp_path):
     assert Predictor.from_weights(tiny_model).tta == "flip"
-    config = json.loads(tiny_model.with_suffix(".json").read_text())
-    config["predict"] = {"tta": "none"}
-    bundle = tmp_path / "none.safetensors"
-    bundle.write_bytes(tiny_model.read_bytes())
-    bundle.with_suffix(".json").write_text(json.dumps(config))
+    bundle = bundle_with_predict(tiny_model, tmp_path / "none.safetensors", {"tta": "none"})
     assert Predictor.from_weights(bundle).tta == "none"
     assert Predictor.from_weights(bundle, tta="flip").tta == "flip"
     with pytest.raises(UserError, match="tta must be one of none, flip"):

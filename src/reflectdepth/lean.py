@@ -404,9 +404,9 @@ class LeanPredictor:
             checks = checks + _network_checks(normal, water, K)
         stereo = shore = None
         if self.level == "stereo" or self.fuse == "stereo":
-            if self.shoreline == "on":
-                from reflectdepth.shoreline import shoreline_depth
+            from reflectdepth.shoreline import shoreline_depth, with_shoreline
 
+            if self.shoreline == "on":
                 shore = shoreline_depth(water, K, normal, distance)
             if source in ("reflection", "given"):
                 from reflectdepth.mirror_stereo import mirror_stereo_depth
@@ -415,7 +415,7 @@ class LeanPredictor:
                     rgb, water, K, normal.astype(np.float64), distance=distance
                 ).depth
                 if shore is not None:
-                    stereo = np.where(stereo > 0, stereo, shore)
+                    stereo = with_shoreline(stereo, shore)
         level, level_factor = self.level, 1.0
         if level in ("photometric", "stereo"):
             factor = None

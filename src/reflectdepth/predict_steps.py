@@ -207,10 +207,13 @@ def shoreline_maps(
 def with_shoreline(
     stereo: Sequence[np.ndarray | None], shore: Sequence[np.ndarray]
 ) -> list[np.ndarray | None]:
-    """Each image's stereo depth with its shoreline depth where it has no match (``None``
-    stays ``None``: the images whose normal is the pose net's have no stereo)."""
+    """Each image's stereo depth with its shoreline depth where it has no match
+    (:func:`reflectdepth.shoreline.with_shoreline`; ``None`` stays ``None``: the images whose
+    normal is the pose net's have no stereo)."""
+    from reflectdepth.shoreline import with_shoreline as joined
+
     return [
-        None if found is None else np.where(found > 0, found, line)
+        None if found is None else joined(found, line)
         for found, line in zip(stereo, shore, strict=True)
     ]
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["MIN_ANGLE_DEG", "shoreline_depth"]
+__all__ = ["MIN_ANGLE_DEG", "shoreline_depth", "with_shoreline"]
 
 MIN_ANGLE_DEG = 2.0
 """Smallest depression of a shoreline ray below the plane's horizon, in degrees: at 2 deg a
@@ -74,3 +74,9 @@ def shoreline_depth(
     usable = denom >= np.sin(np.radians(min_angle_deg)) * np.sqrt(x * x + y * y + 1.0)
     out[rows[usable] - gap, cols[usable]] = (distance / denom[usable]).astype(np.float32)
     return out
+
+
+def with_shoreline(stereo: np.ndarray, shore: np.ndarray) -> np.ndarray:
+    """The sparse ``stereo`` depth (H, W; 0 = no match) with the ``shore`` depth (H, W, the
+    same unit; :func:`shoreline_depth`) where it has no match."""
+    return np.where(stereo > 0, stereo, shore)

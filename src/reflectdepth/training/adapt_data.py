@@ -118,14 +118,14 @@ class PreparedPhotos:
         waterline where they have no match (:func:`reflectdepth.shoreline.shoreline_depth`
         at network size, through the photo's ``normal`` at unit distance: camera heights),
         for the photos whose ``plane_source`` is one of ``planes``."""
-        from reflectdepth.shoreline import shoreline_depth
+        from reflectdepth.shoreline import shoreline_depth, with_shoreline
 
         stereo = self.tensors["stereo"].numpy().copy()
         masks, Ks, normals = (self.tensors[k].numpy() for k in ("mask", "K", "normal"))
         for i, meta in enumerate(self.info):
             if meta.get("plane_source") in planes:
                 shore = shoreline_depth(masks[i, 0] > 0, Ks[i], normals[i], 1.0)
-                stereo[i, 0] = np.where(stereo[i, 0] > 0, stereo[i, 0], shore)
+                stereo[i, 0] = with_shoreline(stereo[i, 0], shore)
         tensors = {**self.tensors, "stereo": torch.from_numpy(stereo)}
         return PreparedPhotos(tensors, self.names, self.skipped, self.info)
 
