@@ -21,6 +21,11 @@ the held-out photos' own stereo depth — the reflection's measurement, no label
 * ``steps`` and ``minutes``: the run's own (a variant may set ``max_steps``; minutes
   include preparing, and are timings only where nothing else runs).
 
+``--post-slope`` adds a row under each model: its depth with the log depth scaled about the
+dry median by the folder slope the same network has on the photos it adapted on
+(:func:`reflectdepth.depth_range.with_log_slope`, what ``predict --depth-slope`` does) —
+whether a range measured after adaptation, on the user's own photos, carries to others.
+
     .venv/bin/python benchmarks/adapt_holdout.py --reference runs/adapt \\
         --photos ../shared/foreign/pool --steps 500 \\
         --variants "prior_slope=1" "prior_slope=null" -- plane_weight=0
@@ -41,7 +46,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _report import machine  # noqa: E402
 
-from reflectdepth.depth_range import folder_slope, stereo_log_slope  # noqa: E402
+from reflectdepth.depth_range import folder_slope, stereo_log_slope, with_log_slope  # noqa: E402
 from reflectdepth.predictor import default_weights_path  # noqa: E402
 from reflectdepth.training.adapt import PREPARED_NAME, adapt  # noqa: E402
 from reflectdepth.training.adapt_data import PreparedPhotos  # noqa: E402
@@ -89,9 +94,12 @@ def pose_angles(pose_net: torch.nn.Module, held: PreparedPhotos) -> np.ndarray:
 
 
 @torch.no_grad()
-def score(weights: Path, held: PreparedPhotos) -> tuple[float, float, float | None, int, str]:
+def score(
+    weights: Path, held: PreparedPhotos, slope: float | None = None
+) -> tuple[float, float, float | None, int, str]:
     """(mean stereo AbsRel, mean half-photo level AbsRel, folder slope, photos scored, the
-    pose net's mean / median angle to the reflection normals) of the bundle's networks."""
+    pose net's mean / median angle to the reflection normals) of the bundle's networks; the
+    depth's log scaled by ``slope`` about its dry median first where one is given."""
     nets, _ = load_networks(weights)
     angles = pose_angles(nets["pose"].eval(), held)
     pose = f"{angles.mean():.2f} / {np.median(angles):.2f} ({len(angles)})" if len(angles) else "-"
@@ -106,12 +114,25 @@ def score(weights: Path, held: PreparedPhotos) -> tuple[float, float, float | No
             continue
         image = held.tensors["image"][i : i + 1].float() / 255.0
         depth = net(image, mask).depth[0, 0].float().numpy()
+        if slope is not None:
+            depth = with_log_slope(depth, slope, where=dry)
         d, s = depth[valid], stereo[valid]
         d = d * np.median(s) / np.median(d)
         errors.append(float(np.mean(np.abs(d - s) / s)))
         levels += half_level_errors(depth, stereo, valid)
         slopes.append(stereo_log_slope(depth, stereo, dry)[0])
     return float(np.mean(errors)), float(np.mean(levels)), folder_slope(slopes), len(errors), pose
+
+
+def post_slope_row(weights: Path, trained_on: PreparedPhotos, held: PreparedPhotos) -> None:
+    """The table row of ``weights`` with its folder slope on ``trained_on`` applied."""
+    own = score(weights, trained_on)[2]
+    if own is None:
+        print("| + its own photos' folder slope: too few photos with stereo | | | | | | | |")
+        return
+    err, level, slope, n, _ = score(weights, held, own)
+    print(f"| + its own photos' folder slope {own:.3f} | {err:.4f} | {level:.4f} | {slope:.3f} "
+          f"| {n} | | | |", flush=True)  # fmt: skip
 
 
 def main() -> None:
@@ -121,6 +142,11 @@ def main() -> None:
     parser.add_argument("--every", type=int, default=5, help="hold out every N-th photo")
     parser.add_argument("--steps", type=int, default=500)
     parser.add_argument("--variants", nargs="+", required=True, help='e.g. "prior_slope=1"')
+    parser.add_argument(
+        "--post-slope",
+        action="store_true",
+        help="also score each model with its folder slope on its own photos",
+    )
     parser.add_argument("common", nargs="*", help="overrides for every variant (after --)")
     args = parser.parse_args()
     reference = Path(args.reference)
@@ -139,6 +165,9 @@ def main() -> None:
         err, level, slope, n, pose = score(initial, held)
         print(f"| the initial model | {err:.4f} | {level:.4f} | {slope:.3f} | {n} | {pose} "
               "| 0 | - |")  # fmt: skip
+        trained_on = subset(prepared, train_idx)
+        if args.post_slope:
+            post_slope_row(initial, trained_on, held)
         for variant in args.variants:
             run = Path(tmp) / f"run{args.variants.index(variant)}"
             run.mkdir()
@@ -151,6 +180,8 @@ def main() -> None:
             err, level, slope, n, pose = score(run / "model.safetensors", held)
             print(f"| `{variant}` | {err:.4f} | {level:.4f} | {slope:.3f} | {n} | {pose} "
                   f"| {summary['steps']} | {summary['minutes']:.1f} |", flush=True)  # fmt: skip
+            if args.post_slope:
+                post_slope_row(run / "model.safetensors", trained_on, held)
             shutil.rmtree(run)
 
 
