@@ -22,6 +22,14 @@ the shipped model and its defaults otherwise; every variant patches the steps of
   (where it has 50), the fusion from both — adopted: the library's ``shoreline="on"`` since;
 * ``V6``: ``V3``, but where a photo has both, its level is the geometric mean of the stereo
   depth's level and the shoreline's (each source one vote, however many pixels it has).
+* ``V7``: ``V5``, the shoreline's level a weighted median of ``ln z_plane − ln z_net`` with
+  the weights ``1 / z_plane²``. A normal off by ``δ`` moves the plane's log depth along a ray
+  at the angle ``θ`` to the plane by ``δ·cot θ``, and ``sin θ = d / (z·|r|)`` (``r`` the ray
+  with ``r_z = 1``, ``|r|`` within 1.3 for these fields of view), so the inverse variance of
+  a waterline pixel's level is about ``tan² θ ∝ 1 / z²``: the near shore counts, the far shore
+  (where a degree is tens of percent) hardly;
+* ``V8``: ``V5``, with the waterline's rays within 5° of the plane's horizon left out
+  (``min_angle_deg=5``, today 2°).
 
 Rule, written before the runs: over ``--data`` (``/tmp/sel_v1 /tmp/sel_v2 /tmp/pl_v2b``,
 ``--split all``) × the inputs ``none``, ``jpeg 30`` and ``noise`` of
@@ -38,6 +46,9 @@ higher.
 
 Rule for ``V5`` and ``V6``, written before their run (session 20): the same clauses against
 ``V3``; of two that pass, the lower mean water.
+
+Rule for ``V7`` and ``V8``, written before their run (session 21): the same clauses against
+``V5`` (today's default), the water by >= 0.001; of two that pass, the lower mean water.
 
     .venv/bin/python research/shoreline_level.py --data /tmp/sel_v1 /tmp/sel_v2 /tmp/pl_v2b
     .venv/bin/python research/shoreline_level.py --data ../shared/foreign/dev --split test \\
@@ -68,7 +79,21 @@ _SWEEP = lean.LeanPredictor._photometric_factor
 _FUSION = lean.LeanPredictor._fusion_depth
 _LEVEL_FN = mirror_stereo.stereo_level_factor
 TOOK_SHORE = [0]
-LAST_SHORE: list = [None]  # the photo's shoreline map, for the V4-V6 patches
+LAST_SHORE: list = [None]  # the photo's shoreline map, for the V4-V8 patches
+MIN_ANGLE = [2.0]  # the shoreline's min_angle_deg (V8: 5)
+
+
+def _weighted_level(depth, shore, min_pixels=50):
+    """``V7``: ``exp`` of the weighted median of ``ln shore − ln depth``, weights
+    ``1 / shore²``; ``None`` with fewer than ``min_pixels`` pixels."""
+    sel = (shore > 0) & (depth > 0)
+    if int(sel.sum()) < min_pixels:
+        return None
+    ratio = np.log(shore[sel]) - np.log(depth[sel])
+    weight = 1.0 / np.square(shore[sel].astype(np.float64))
+    order = np.argsort(ratio)
+    cum = np.cumsum(weight[order])
+    return float(np.exp(ratio[order][np.searchsorted(cum, 0.5 * cum[-1])]))
 
 
 def _shore_level(self, x_n, water, K_n, normal, distance, depth_n):
@@ -76,7 +101,7 @@ def _shore_level(self, x_n, water, K_n, normal, distance, depth_n):
     h, w = water.shape
     h_n, w_n = depth_n.shape
     K = scale_K(np.asarray(K_n, np.float64), w / w_n, h / h_n)
-    shore = LAST_SHORE[0] = shoreline_depth(water, K, normal, distance)
+    shore = LAST_SHORE[0] = shoreline_depth(water, K, normal, distance, min_angle_deg=MIN_ANGLE[0])
     depth = cv2.resize(depth_n, (w, h), interpolation=cv2.INTER_LINEAR)
     factor = mirror_stereo.stereo_level_factor(depth, shore)
     if factor is None:
@@ -88,7 +113,9 @@ def _shore_level(self, x_n, water, K_n, normal, distance, depth_n):
 def _stereo_and_shore(image, water, K, normal, *args, distance=1.0, **kwargs):
     """``V2``: the stereo depth with the shoreline pixels where it has no match."""
     found = _STEREO(image, water, K, normal, *args, distance=distance, **kwargs)
-    shore = LAST_SHORE[0] = shoreline_depth(np.asarray(water, bool), K, normal, distance)
+    shore = LAST_SHORE[0] = shoreline_depth(
+        np.asarray(water, bool), K, normal, distance, min_angle_deg=MIN_ANGLE[0]
+    )
     return dataclasses.replace(found, depth=with_shoreline(found.depth, shore))
 
 
@@ -98,18 +125,21 @@ def _fuse_shore_alone(stereo, shore):
 
 
 def _level_by(variant: str):
-    """``V5`` / ``V6``: the level of a union map (stereo + shoreline) from its parts."""
+    """``V5`` - ``V8``: the level of a union map (stereo + shoreline) from its parts."""
+    shore_level = _weighted_level if variant == "V7" else _LEVEL_FN
 
     def level(depth, sparse, min_pixels=50):
         union = _LEVEL_FN(depth, sparse, min_pixels)
         shore = LAST_SHORE[0]
-        if shore is None or sparse is shore:  # no stereo: the shoreline's level
+        if shore is None:
             return union
-        own = _LEVEL_FN(depth, shore, min_pixels)
+        if sparse is shore:  # no stereo: the shoreline's level
+            return shore_level(depth, shore, min_pixels)
+        own = shore_level(depth, shore, min_pixels)
         stereo = _LEVEL_FN(depth, np.where(shore > 0, 0.0, sparse), min_pixels)
         if own is None:
             return union
-        if variant == "V5":
+        if variant in ("V5", "V7", "V8"):
             return own
         return union if stereo is None else float(np.sqrt(own * stereo))
 
@@ -119,13 +149,15 @@ def _level_by(variant: str):
 def use(variant: str) -> None:
     """Patch the ``shoreline="off"`` predictor's steps for ``variant`` (V4-V6 are V3 with one
     more patch)."""
-    on_v3 = variant in ("V3", "V4", "V5", "V6")
+    on_v3 = variant in ("V3", "V4", "V5", "V6", "V7", "V8")
     lean.LeanPredictor._photometric_factor = _shore_level if on_v3 or variant == "V1" else _SWEEP
     stereo = _stereo_and_shore if on_v3 or variant == "V2" else _STEREO
     mirror_stereo.mirror_stereo_depth = stereo
     fusion = _fuse_shore_alone if variant == "V4" else _FUSION
     lean.LeanPredictor._fusion_depth = staticmethod(fusion)
-    mirror_stereo.stereo_level_factor = _level_by(variant) if variant in ("V5", "V6") else _LEVEL_FN
+    by_parts = variant in ("V5", "V6", "V7", "V8")
+    mirror_stereo.stereo_level_factor = _level_by(variant) if by_parts else _LEVEL_FN
+    MIN_ANGLE[0] = 5.0 if variant == "V8" else 2.0
     LAST_SHORE[0] = None
 
 
