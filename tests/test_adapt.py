@@ -444,8 +444,10 @@ def rendered():
     return render_scene(8, 512, 256, family="town", camera_height=3.0, ripple=0.0, pitch_deg=-5.0)
 
 
-def test_stereo_level_gives_the_dry_depth_the_reflections_level(rendered):
-    scene = rendered
+def test_stereo_level_gives_the_dry_depth_the_reflections_level():
+    # the fixture's far quay is under 5 deg below the horizon (no shoreline level): this
+    # town's waterline is farther below it
+    scene = render_scene(4, 512, 256, family="town", camera_height=3.0, ripple=0.0, pitch_deg=-5.0)
     for shoreline, level in (("off", "stereo"), ("on", "shoreline")):
         stereo = Predictor.from_weights(plane="reflection", level="stereo", shoreline=shoreline)
         pred = stereo.predict(scene.rgb, K=scene.K)

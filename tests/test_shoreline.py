@@ -78,6 +78,10 @@ def test_rays_near_the_horizon_are_left_out() -> None:
     water[49:] = True  # the edge at row 48, 0.3 deg below the horizon
     assert not shoreline_depth(water, K, normal, distance).any()
     water = np.zeros((H, W), bool)
+    water[55:] = True  # the edge 3.1-3.7 deg below the horizon: out by default (5 deg), in at 2
+    assert not shoreline_depth(water, K, normal, distance).any()
+    assert shoreline_depth(water, K, normal, distance, min_angle_deg=2.0).any()
+    water = np.zeros((H, W), bool)
     water[60:] = True  # row 59: atan(11.5 / 100) = 6.6 deg
     shore = shoreline_depth(water, K, normal, distance)
     np.testing.assert_allclose(shore[58], distance * 100.0 / 11.5, rtol=1e-5)
@@ -132,7 +136,7 @@ def test_shoreline_levels_and_joins_the_stereo_depth_of_a_given_plane(tiny_model
     from reflectdepth.data.synth import render_scene
     from reflectdepth.predictor import Predictor
 
-    scene = render_scene(3, 128, 64)
+    scene = render_scene(5, 128, 64)  # its waterline is >= 5 deg below the horizon
     options = {"level": "stereo", "fuse": "stereo", "tta": "none"}
     kwargs = {"K": scene.K, "mask": scene.mask, "plane_normal": scene.plane_normal}
     on = Predictor.from_weights(tiny_model, shoreline="on", **options).predict(scene.rgb, **kwargs)

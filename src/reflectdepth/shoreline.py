@@ -22,10 +22,12 @@ import numpy as np
 
 __all__ = ["MIN_ANGLE_DEG", "shoreline_depth", "with_shoreline"]
 
-MIN_ANGLE_DEG = 2.0
-"""Smallest depression of a shoreline ray below the plane's horizon, in degrees: at 2 deg a
-0.5 deg error of the normal (the reflection plane's mean error on our scenes, findings §19)
-moves the plane depth by about 25 %; nearer the horizon the observation says little."""
+MIN_ANGLE_DEG = 5.0
+"""Smallest depression of a shoreline ray below the plane's horizon, in degrees. The plane
+depth's relative error is about the normal's error over the depression: at 5 deg a 0.5 deg
+error (the reflection plane's mean on our scenes, findings §19) is 10 %, a 3 deg error (the
+pose net's, the fallback) 60 %. Chosen on our scenes against 2 deg (findings §23 (e): the
+water's AbsRel 0.0720 → 0.0685 over 9 evaluations, the dry region's unchanged)."""
 
 
 def shoreline_depth(
