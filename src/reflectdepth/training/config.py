@@ -316,10 +316,10 @@ class AdaptConfig(CommonConfig):
     stereo_uniqueness: int = 20  # SGBM uniqueness ratio (chosen on synthetic scenes)
     stereo_max_depth: float = 50.0  # camera heights; farther matches are dropped
     stereo_mode: str | None = None  # SGBM mode (mirror_stereo.SGBM_MODES); None = SGBM_MODE
-    # keep the initial model's shape (scale-free log L1); 0.5 since session 21, chosen on
-    # the pool's held-out photos against 1 (findings §24: held-out stereo AbsRel 0.1899 →
-    # 0.1784, level AbsRel 0.2078 → 0.2003)
-    prior_weight: float = 0.5
+    # keep the initial model's shape (scale-free log L1). 0.5 fits the held-out photos'
+    # matched pixels better, but those are all the check sees; it costs the rest of the
+    # dry region (findings §24), so 1 stays
+    prior_weight: float = 1.0
     # the depth range the prior term keeps: its log depth scaled about its median by this
     # slope; None = the photos' own (the median of each photo's stereo depth slope against
     # the prior's: reflectdepth.depth_range, findings §16), 1 = the prior's range
