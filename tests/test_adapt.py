@@ -1,6 +1,7 @@
 """reflectdepth adapt: mirror stereo from first principles, the loss, the command end to end."""
 
 import json
+import logging
 
 import numpy as np
 import pytest
@@ -122,14 +123,20 @@ def _depth_params(path, prefix="depth."):
     return {k: v for k, v in state.items() if k.startswith(prefix)}
 
 
-def test_adapt_end_to_end_on_plain_jpegs_with_exif_focal(photo_folder, tmp_path, capsys):
+def test_adapt_end_to_end_on_plain_jpegs_with_exif_focal(
+    photo_folder, tmp_path, capsys, caplog, recwarn
+):
     run = tmp_path / "run"
+    caplog.set_level(logging.INFO, logger="lightning.pytorch")
     rc = cli.main(
         ["adapt", str(photo_folder), "--out", str(run), "--steps", "3", "--no-progress",
          "batch_size=2", "seg_batchnorm_min_photos=3"]
     )  # fmt: skip
     out = capsys.readouterr()
     assert rc == 0, out.err
+    # Lightning's own start-up notes and its pytree warning stay out of adapt's output
+    assert not [r.getMessage() for r in caplog.records if r.name.startswith("lightning")]
+    assert not [w for w in recwarn if "LeafSpec" in str(w.message)]
     assert "adapted on 3 of 3 photos" in out.out
     assert "depth range: the photos' slope too few photos with stereo" in out.out
     assert "segmentation BatchNorm: statistics of 3 photos" in out.out

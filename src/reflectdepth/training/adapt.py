@@ -41,9 +41,12 @@ The run folder::
 
 from __future__ import annotations
 
+import contextlib
 import datetime
+import logging
 import os
 import time
+import warnings
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -216,6 +219,23 @@ def mean_loss(system: AdaptSystem, prepared: PreparedPhotos, batch_size: int = 8
     return {k: v / max(len(chosen), 1) for k, v in sums.items()}
 
 
+@contextlib.contextmanager
+def quiet_lightning():
+    """Lightning's start-up notes (the devices it did not find, a cloud-logging tip, its "fit
+    stopped" line) and the deprecation warning that torch's pytree raises inside Lightning
+    are not the user's business in ``adapt``, which prints its own progress and summary;
+    warnings and errors still show."""
+    log = logging.getLogger("lightning.pytorch.utilities.rank_zero")
+    level = log.level
+    log.setLevel(logging.WARNING)
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=r".*isinstance\(treespec, LeafSpec\)")
+            yield
+    finally:
+        log.setLevel(level)
+
+
 def _bundle_train_config(init_config: Mapping[str, Any], cfg: AdaptConfig) -> dict[str, Any]:
     """The bundle's ``train_config`` (a depth config: refinement and the Predictor read it):
     the initial model's, made self-supervised through the reflection's plane (the plane
@@ -344,41 +364,42 @@ def adapt(
     if budget_s <= 0:
         raise UserError(f"max_minutes={cfg.max_minutes}: no time left to train after preparing")
     extra_callbacks = [StepProgress(cfg.max_steps)] if progress else []
-    trainer = pl.Trainer(
-        accelerator=cfg.accelerator,
-        devices=1,
-        precision=resolve_precision(cfg),
-        max_epochs=cfg.max_epochs,
-        max_steps=cfg.max_steps,
-        max_time=datetime.timedelta(seconds=budget_s),
-        default_root_dir=str(out_dir),
-        logger=build_loggers(cfg, out_dir),
-        callbacks=[
-            LastCheckpoint(last, cfg.checkpoint_every_n_steps),
-            *extra_callbacks,
-            *callbacks,
-        ],
-        enable_progress_bar=False,
-        enable_model_summary=False,
-        enable_checkpointing=False,  # last.ckpt is LastCheckpoint's; no validation to rank by
-        log_every_n_steps=cfg.log_every_n_steps,
-        limit_val_batches=0,
-        num_sanity_val_steps=0,
-        deterministic=cfg.deterministic,
-    )
-    loader = torch.utils.data.DataLoader(
-        PreparedDataset(prepared, cfg.hflip, cfg.photometric_aug),
-        batch_size=cfg.batch_size,
-        shuffle=True,
-        drop_last=len(prepared) > cfg.batch_size,
-        num_workers=cfg.num_workers,
-    )
-    try:
-        trainer.fit(system, train_dataloaders=loader, ckpt_path=str(last) if resume else None)
-    except SystemExit:  # Lightning's answer to Ctrl-C, after last.ckpt is saved
-        if trainer.interrupted:
-            raise KeyboardInterrupt from None
-        raise
+    with quiet_lightning():  # adapt prints its own summary
+        trainer = pl.Trainer(
+            accelerator=cfg.accelerator,
+            devices=1,
+            precision=resolve_precision(cfg),
+            max_epochs=cfg.max_epochs,
+            max_steps=cfg.max_steps,
+            max_time=datetime.timedelta(seconds=budget_s),
+            default_root_dir=str(out_dir),
+            logger=build_loggers(cfg, out_dir),
+            callbacks=[
+                LastCheckpoint(last, cfg.checkpoint_every_n_steps),
+                *extra_callbacks,
+                *callbacks,
+            ],
+            enable_progress_bar=False,
+            enable_model_summary=False,
+            enable_checkpointing=False,  # last.ckpt is LastCheckpoint's; no validation to rank by
+            log_every_n_steps=cfg.log_every_n_steps,
+            limit_val_batches=0,
+            num_sanity_val_steps=0,
+            deterministic=cfg.deterministic,
+        )
+        loader = torch.utils.data.DataLoader(
+            PreparedDataset(prepared, cfg.hflip, cfg.photometric_aug),
+            batch_size=cfg.batch_size,
+            shuffle=True,
+            drop_last=len(prepared) > cfg.batch_size,
+            num_workers=cfg.num_workers,
+        )
+        try:
+            trainer.fit(system, train_dataloaders=loader, ckpt_path=str(last) if resume else None)
+        except SystemExit:  # Lightning's answer to Ctrl-C, after last.ckpt is saved
+            if trainer.interrupted:
+                raise KeyboardInterrupt from None
+            raise
     loss_after = mean_loss(system, prepared)
     stereo_photos = sum(1 for i in prepared.info if i["stereo_coverage"] > 0)
     summary = {
