@@ -57,15 +57,18 @@ def main() -> None:
 
     times: dict[str, list[tuple[float, float]]] = {}
 
-    def timed(module, name: str, key: str, clock=time.thread_time) -> None:
+    def timed(module, name: str, key: str) -> None:
+        """Wrap ``module.name`` to note its wall and calling-thread CPU under ``key``."""
         inner = getattr(module, name)
 
         def call(*a, **k):
-            w0, c0 = time.perf_counter(), clock()
+            w0, c0 = time.perf_counter(), time.thread_time()
             try:
                 return inner(*a, **k)
             finally:
-                times.setdefault(key, []).append((time.perf_counter() - w0, clock() - c0))
+                times.setdefault(key, []).append(
+                    (time.perf_counter() - w0, time.thread_time() - c0)
+                )
 
         setattr(module, name, call)
 
