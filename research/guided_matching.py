@@ -33,6 +33,8 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
+from _rows import abs_rels  # noqa: E402  (research/ is the script's own folder)
+
 INPUTS = ["none", "gamma 1.6", "blur", "noise", "jpeg 30"]
 
 
@@ -149,8 +151,7 @@ def evaluate_ab(args) -> None:
                 predictor = PerturbedPredictor(Predictor.from_weights(None), PERTURBATIONS[name])
                 res = evaluate(predictor, data, None, progress=False)
                 print(f"| {data} | {name} | {variant} | {len(taken)} | "
-                      f"{res['entire']['abs_rel']:.4f} | {res['non_reflective']['abs_rel']:.4f} | "
-                      f"{res['water']['abs_rel']:.4f} |", flush=True)  # fmt: skip
+                      f"{abs_rels(res)} |", flush=True)  # fmt: skip
     predict_steps.reflection_normal = plain
 
 

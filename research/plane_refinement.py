@@ -33,6 +33,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
+from _rows import abs_rels  # noqa: E402  (research/ is the script's own folder)
+
 INPUTS = ["none", "gamma 1.6", "blur", "noise", "jpeg 30"]
 
 
@@ -141,8 +143,7 @@ def evaluate_ab(args) -> None:
             plane = [r["plane_normal_error_deg"] for r in rows
                      if r.get("plane_normal_error_deg") is not None]  # fmt: skip
             variant = "V0" if prior_deg is None else "V3"
-            print(f"| {Path(data).name} | {variant} | {res['entire']['abs_rel']:.4f} | "
-                  f"{res['non_reflective']['abs_rel']:.4f} | {res['water']['abs_rel']:.4f} | "
+            print(f"| {Path(data).name} | {variant} | {abs_rels(res)} | "
                   f"{np.mean(plane):.3f} |", flush=True)  # fmt: skip
     reflection_plane.normal_from_correspondences, reflection_plane.PRIOR_DEG = plain, prior
 

@@ -74,6 +74,8 @@ from reflectdepth.shoreline import shoreline_depth, with_shoreline
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
+from _rows import abs_rels  # noqa: E402  (research/ is the script's own folder)
+
 _STEREO = mirror_stereo.mirror_stereo_depth
 _SWEEP = lean.LeanPredictor._photometric_factor
 _FUSION = lean.LeanPredictor._fusion_depth
@@ -185,9 +187,8 @@ def main() -> None:
                 TOOK_SHORE[0] = 0
                 split = None if args.split == "all" else args.split
                 res = evaluate(wrapped, data, split, limit=args.limit, progress=False)
-                print(f"| {data} | {name} | {variant} | {res['entire']['abs_rel']:.4f} | "
-                      f"{res['non_reflective']['abs_rel']:.4f} | {res['water']['abs_rel']:.4f} "
-                      f"| {TOOK_SHORE[0]} |", flush=True)  # fmt: skip
+                print(f"| {data} | {name} | {variant} | {abs_rels(res)} | "
+                      f"{TOOK_SHORE[0]} |", flush=True)  # fmt: skip
     use("V0")
 
 

@@ -45,6 +45,8 @@ from reflectdepth import lean, reflection_plane
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
+from _rows import abs_rels  # noqa: E402  (research/ is the script's own folder)
+
 _KEYPOINTS = reflection_plane.reflection_keypoints
 SPENT: list[float] = []
 SOURCES: list[str] = []
@@ -149,9 +151,8 @@ def main() -> None:
                 errors = [e for e in errors if np.isfinite(e)]
                 planes = SOURCES.count("reflection")
                 ms = 1000 * float(np.mean(SPENT)) if SPENT else float("nan")
-                print(f"| {data} | {name} | {variant} | {res['entire']['abs_rel']:.4f} | "
-                      f"{res['non_reflective']['abs_rel']:.4f} | {res['water']['abs_rel']:.4f} "
-                      f"| {np.mean(errors):.3f} | {planes} | {ms:.1f} |", flush=True)  # fmt: skip
+                print(f"| {data} | {name} | {variant} | {abs_rels(res)} | "
+                      f"{np.mean(errors):.3f} | {planes} | {ms:.1f} |", flush=True)  # fmt: skip
     use("S0")
 
 

@@ -26,6 +26,7 @@ import argparse
 import functools
 
 import numpy as np
+from _rows import abs_rels  # research/ is the script's own folder
 
 from reflectdepth import mirror_stereo
 
@@ -100,8 +101,7 @@ def main() -> None:
         for name in args.variants:
             mirror_stereo.stereo_correction = variant(name)
             res = evaluate(predictor, data, None if args.split == "all" else args.split)
-            print(f"| {data} | {name} | {res['entire']['abs_rel']:.4f} | "
-                  f"{res['non_reflective']['abs_rel']:.4f} | {res['water']['abs_rel']:.4f} |",
+            print(f"| {data} | {name} | {abs_rels(res)} |",
                   flush=True)  # fmt: skip
     mirror_stereo.stereo_correction = _PLAIN
 
