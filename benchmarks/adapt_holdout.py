@@ -15,6 +15,14 @@ the held-out photos' own stereo depth — the reflection's measurement, no label
 * ``slope``: the folder slope of the stereo depth against the network's
   (:func:`reflectdepth.depth_range.folder_slope`; 1 = the network spreads its depths as the
   reflection does);
+* ``waterline AbsRel``: on the held-out photos whose plane is the reflection's, the
+  network's depth at the waterline cells against the plane's own depth there
+  (:func:`reflectdepth.shoreline.shoreline_depth`, at unit distance), median-scaled per photo
+  (mean over photos with 20 such cells): the shape of the dry depth where the land meets
+  the water, pixels the stereo rarely matches;
+* ``beyond plane``: on the same photos, the share of dry cells whose depth, levelled by
+  the photo's stereo depth, lies beyond the water plane along its ray
+  (:func:`reflectdepth.shoreline.plane_bound`; physically none);
 * ``pose normal``: the pose net's angle to the reflection's normal on the held-out photos
   that have one (the fallback where the reflection finds no plane; ``plane_weight > 0``
   trains it);
@@ -61,6 +69,28 @@ def subset(prepared: PreparedPhotos, keep: list[int]) -> PreparedPhotos:
     )
 
 
+def waterline_scores(
+    depth: np.ndarray, stereo: np.ndarray, mask: np.ndarray, K: np.ndarray, normal: np.ndarray
+) -> tuple[float | None, float | None]:
+    """(waterline AbsRel or None under 20 cells, share of dry cells beyond the plane or None
+    without 20 stereo cells) of one photo at network size (module docstring)."""
+    from reflectdepth.shoreline import plane_bound, shoreline_depth
+
+    water = mask > 0
+    shore = shoreline_depth(water, K, normal, 1.0)
+    on = (shore > 0) & (depth > 0)
+    line = None
+    if on.sum() >= 20:
+        scale = np.median(shore[on] / depth[on])
+        line = float(np.mean(np.abs(depth[on] * scale - shore[on]) / shore[on]))
+    matched = (stereo > 0) & ~water
+    if matched.sum() < 20:
+        return line, None
+    level = float(np.median(stereo[matched] / depth[matched]))
+    _, moved = plane_bound(depth * level, water, K, normal, 1.0)
+    return line, moved / max(int((~water).sum()), 1)
+
+
 def half_level_errors(depth: np.ndarray, stereo: np.ndarray, valid: np.ndarray) -> list[float]:
     """AbsRel on each half (left, right) of ``valid`` stereo cells, the depth given the level
     (median stereo/depth ratio) of the other half; halves with under 20 cells are left out."""
@@ -96,15 +126,16 @@ def pose_angles(pose_net: torch.nn.Module, held: PreparedPhotos) -> np.ndarray:
 @torch.no_grad()
 def score(
     weights: Path, held: PreparedPhotos, slope: float | None = None
-) -> tuple[float, float, float | None, int, str]:
+) -> tuple[float, float, float | None, int, str, str]:
     """(mean stereo AbsRel, mean half-photo level AbsRel, folder slope, photos scored, the
-    pose net's mean / median angle to the reflection normals) of the bundle's networks; the
-    depth's log scaled by ``slope`` about its dry median first where one is given."""
+    pose net's mean / median angle to the reflection normals, the waterline AbsRel and the
+    share beyond the plane as two table cells) of the bundle's networks; the depth's log
+    scaled by ``slope`` about its dry median first where one is given."""
     nets, _ = load_networks(weights)
     angles = pose_angles(nets["pose"].eval(), held)
     pose = f"{angles.mean():.2f} / {np.median(angles):.2f} ({len(angles)})" if len(angles) else "-"
     net = nets["depth"].eval()
-    errors, levels, slopes = [], [], []
+    errors, levels, slopes, lines, beyond = [], [], [], [], []
     for i in range(len(held)):
         stereo = held.tensors["stereo"][i, 0].numpy()
         mask = held.tensors["mask"][i : i + 1].float()
@@ -121,18 +152,27 @@ def score(
         errors.append(float(np.mean(np.abs(d - s) / s)))
         levels += half_level_errors(depth, stereo, valid)
         slopes.append(stereo_log_slope(depth, stereo, dry)[0])
-    return float(np.mean(errors)), float(np.mean(levels)), folder_slope(slopes), len(errors), pose
+        if held.info[i].get("plane_source") == "reflection":
+            line, share = waterline_scores(
+                depth, stereo, mask[0, 0].numpy(), held.tensors["K"][i].numpy(),
+                held.tensors["normal"][i].numpy(),
+            )  # fmt: skip
+            lines += [] if line is None else [line]
+            beyond += [] if share is None else [share]
+    edge = f"{np.mean(lines):.4f} | {100 * np.mean(beyond):.2f} %"
+    return (float(np.mean(errors)), float(np.mean(levels)), folder_slope(slopes), len(errors),
+            pose, edge)  # fmt: skip
 
 
 def post_slope_row(weights: Path, trained_on: PreparedPhotos, held: PreparedPhotos) -> None:
     """The table row of ``weights`` with its folder slope on ``trained_on`` applied."""
     own = score(weights, trained_on)[2]
     if own is None:
-        print("| + its own photos' folder slope: too few photos with stereo | | | | | | | |")
+        print("| + its own photos' folder slope: too few photos with stereo | | | | | | | | | |")
         return
-    err, level, slope, n, _ = score(weights, held, own)
+    err, level, slope, n, _, edge = score(weights, held, own)
     print(f"| + its own photos' folder slope {own:.3f} | {err:.4f} | {level:.4f} | {slope:.3f} "
-          f"| {n} | | | |", flush=True)  # fmt: skip
+          f"| {edge} | {n} | | | |", flush=True)  # fmt: skip
 
 
 def main() -> None:
@@ -156,15 +196,16 @@ def main() -> None:
     held = subset(prepared, held_idx)
     print(f"{len(train_idx)} photos adapted on, {len(held_idx)} held out, {args.steps} steps; "
           f"{machine()}")  # fmt: skip
-    print("| variant | held-out stereo AbsRel | level AbsRel (halves) | folder slope | photos "
-          "| pose normal: mean / median deg (photos) | steps | minutes |")  # fmt: skip
-    print("|---|---|---|---|---|---|---|---|")
+    print("| variant | held-out stereo AbsRel | level AbsRel (halves) | folder slope "
+          "| waterline AbsRel | beyond plane | photos | pose normal: mean / median deg (photos) "
+          "| steps | minutes |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         cfg = load_config("adapt", reference / "config.yaml")
         initial = Path(cfg.init_weights) if cfg.init_weights else default_weights_path()
-        err, level, slope, n, pose = score(initial, held)
-        print(f"| the initial model | {err:.4f} | {level:.4f} | {slope:.3f} | {n} | {pose} "
-              "| 0 | - |")  # fmt: skip
+        err, level, slope, n, pose, edge = score(initial, held)
+        print(f"| the initial model | {err:.4f} | {level:.4f} | {slope:.3f} | {edge} | {n} "
+              f"| {pose} | 0 | - |")  # fmt: skip
         trained_on = subset(prepared, train_idx)
         if args.post_slope:
             post_slope_row(initial, trained_on, held)
@@ -177,9 +218,10 @@ def main() -> None:
                 overrides=[f"max_steps={args.steps}", "max_minutes=600", *args.common,
                            *variant.split()],
             )  # fmt: skip
-            err, level, slope, n, pose = score(run / "model.safetensors", held)
-            print(f"| `{variant}` | {err:.4f} | {level:.4f} | {slope:.3f} | {n} | {pose} "
-                  f"| {summary['steps']} | {summary['minutes']:.1f} |", flush=True)  # fmt: skip
+            err, level, slope, n, pose, edge = score(run / "model.safetensors", held)
+            print(f"| `{variant}` | {err:.4f} | {level:.4f} | {slope:.3f} | {edge} | {n} "
+                  f"| {pose} | {summary['steps']} | {summary['minutes']:.1f} |",
+                  flush=True)  # fmt: skip
             if args.post_slope:
                 post_slope_row(run / "model.safetensors", trained_on, held)
             shutil.rmtree(run)

@@ -9,9 +9,9 @@ above it). The bound holds for every dry pixel below the horizon, matched by the
 or not, so it reaches the pixels the stereo depth does not; §15 (a) found that on our scenes
 most dry pixels whose network depth exceeds it by 25 % are depth errors, not missed water.
 Variants (the torch-free predictor, the shipped model and its defaults; each clamps the
-prediction's dry depth, in its own unit, where the ray is at least 5° below the horizon, the
-waterline's rule of §23 (e): nearer the horizon a small error of the normal moves the plane's
-depth a lot):
+prediction's dry depth, in its own unit, with :func:`reflectdepth.shoreline.plane_bound`,
+where the ray is at least 5° below the horizon, the waterline's rule of §23 (e): nearer the
+horizon a small error of the normal moves the plane's depth a lot):
 
 * ``B0``: none (today's predictor);
 * ``B1``: ``z ← min(z, z_plane)``;
@@ -44,6 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from reflectdepth import lean
+from reflectdepth.shoreline import plane_bound
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
@@ -51,34 +52,6 @@ from _rows import abs_rels  # noqa: E402  (research/ is the script's own folder)
 
 VARIANTS = {"B0": None, "B1": 1.0, "B2": 1.1}
 """Variant → the bound's slack (``None``: no bound)."""
-MIN_ANGLE_DEG = 5.0
-
-
-def plane_bound(
-    depth: np.ndarray,
-    water: np.ndarray,
-    K: np.ndarray,
-    normal: np.ndarray,
-    distance: float,
-    *,
-    slack: float = 1.0,
-    min_angle_deg: float = MIN_ANGLE_DEG,
-) -> tuple[np.ndarray, int]:
-    """``depth`` (H, W) with each dry pixel at least ``min_angle_deg`` below the plane's
-    horizon limited to ``slack`` times the plane's z-depth there (``distance`` in the depth's
-    unit), and how many pixels it moved."""
-    h, w = depth.shape
-    K = np.asarray(K, np.float64)
-    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
-    y = (v - K[1, 2]) / K[1, 1]
-    x = (u - K[0, 2] - K[0, 1] * y) / K[0, 0]
-    n = np.asarray(normal, np.float64).reshape(3)
-    n = n / np.linalg.norm(n)
-    denom = n[0] * x + n[1] * y + n[2]
-    usable = (denom >= np.sin(np.radians(min_angle_deg)) * np.sqrt(x * x + y * y + 1.0)) & ~water
-    bound = np.where(usable, slack * distance / np.maximum(denom, 1e-9), np.inf)
-    moved = usable & (depth > bound) & (depth > 0)
-    return np.where(moved, bound, depth).astype(np.float32), int(moved.sum())
 
 
 class Bounded:

@@ -545,6 +545,45 @@ def test_the_shipped_model_predicts_with_the_reflection_plane_and_stereo_level_b
     assert (fast.plane, fast.level) == ("network", "network")
 
 
+def test_prior_bound_keeps_the_levelled_prior_before_the_water_plane():
+    from reflectdepth.shoreline import plane_bound
+
+    n, h, w = 3, 32, 64
+    K = np.array([[50.0, 0.0, 31.5], [0.0, 50.0, 15.5], [0.0, 0.0, 1.0]], np.float32)
+    mask = np.zeros((n, 1, h, w), np.uint8)
+    mask[:, :, 26:] = 1
+    prior = np.full((n, 1, h, w), 4.0, np.float32)  # land, in the prior's own unit
+    prior[:, :, 16:26] = 100.0  # the land just above the water: beyond it, once levelled
+    stereo = np.zeros((n, 1, h, w), np.float32)
+    stereo[:, 0, 8:12, :] = 2.0  # the stereo puts the prior's level at 0.5 camera heights / unit
+    stereo[2, 0] = 0.0
+    stereo[2, 0, 8, :5] = 2.0  # too few matched cells to level the prior
+    tensors = {
+        "mask": torch.from_numpy(mask),
+        "K": torch.from_numpy(np.stack([K] * n)),
+        "normal": torch.tensor([[0.0, 1.0, 0.0]] * n),
+        "stereo": torch.from_numpy(stereo),
+        "prior": torch.from_numpy(prior),
+    }
+    info = [{"plane_source": "reflection"}, {"plane_source": "network"},
+            {"plane_source": "reflection"}]  # fmt: skip
+    got = PreparedPhotos(tensors, ["a", "b", "c"], [], info).with_prior_bound()
+    got = got.tensors["prior"].numpy()
+    # the levelled prior (50 camera heights there) bounded by the plane, in the prior's unit
+    bounded, moved = plane_bound(prior[0, 0] * 0.5, mask[0, 0] > 0, K, np.array([0, 1.0, 0]))
+    assert moved > 0
+    np.testing.assert_allclose(got[0, 0], bounded / 0.5, rtol=1e-6)
+    rows = np.arange(h)
+    plane_rows = rows[(rows - 15.5) / 50.0 > np.tan(np.radians(5.5))]
+    plane_rows = plane_rows[plane_rows < 26]
+    assert plane_rows.size  # dry rows far enough below the horizon: on the plane
+    np.testing.assert_allclose(got[0, 0, plane_rows, 31], 2.0 * 50.0 / (plane_rows - 15.5),
+                               rtol=1e-5)  # fmt: skip
+    assert np.all(got[0, 0, :16] == 4.0)  # above the horizon: unchanged
+    np.testing.assert_array_equal(got[1:], prior[1:])  # the pose net's plane; too few matches
+    assert tensors["prior"].numpy().max() == 100.0  # the original is not changed
+
+
 def test_shoreline_targets_join_the_stereo_of_the_chosen_planes():
     from reflectdepth.shoreline import shoreline_depth
     from reflectdepth.training.config import AdaptConfig

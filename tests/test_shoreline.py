@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from reflectdepth.intrinsics import pixel_rays
-from reflectdepth.shoreline import shoreline_depth
+from reflectdepth.shoreline import plane_bound, shoreline_depth
 
 H, W = 96, 128
 K = np.array([[100.0, 0.0, 63.5], [0.0, 100.0, 47.5], [0.0, 0.0, 1.0]])
@@ -91,6 +91,46 @@ def test_rays_near_the_horizon_are_left_out() -> None:
 def test_all_water_or_all_land_gives_nothing(fill: bool) -> None:
     water = np.full((H, W), fill)
     assert not shoreline_depth(water, K, _normal(-5.0), 1.0).any()
+
+
+def test_plane_bound_limits_dry_depth_below_the_horizon_to_the_planes() -> None:
+    normal, distance = _normal(0.0), 2.0  # level camera: the horizon is the row cy = 47.5
+    water = np.zeros((H, W), bool)
+    water[80:, :64] = True
+    depth = np.full((H, W), 1000.0, np.float32)
+    depth[:, 100:] = 0.0  # no depth: left as it is
+    got, moved = plane_bound(depth, water, K, normal, distance)
+    rays = pixel_rays(K, H, W)  # (3, H, W), unit z
+    denom = np.einsum("c,chw->hw", normal, rays)
+    plane_z = np.where(denom > 0, distance / np.maximum(denom, 1e-12), np.inf)
+    below = np.degrees(np.arcsin(denom / np.linalg.norm(rays, axis=0)))  # the ray's depression
+    take = (~water) & (depth > 0)
+    np.testing.assert_allclose(got[take & (below >= 5.01)], plane_z[take & (below >= 5.01)],
+                               rtol=1e-5)  # fmt: skip
+    np.testing.assert_array_equal(got[below < 4.99], depth[below < 4.99])  # near or above
+    assert np.all(got[water] == 1000.0) and np.all(got[:, 100:] == 0.0)
+    assert moved == int((got != depth).sum()) > 0
+    # a depth already before the plane is kept; slack scales the limit
+    near = np.full((H, W), 1.0, np.float32)
+    assert plane_bound(near, water, K, normal, distance)[1] == 0
+    loose, _ = plane_bound(depth, water, K, normal, distance, slack=1.5)
+    sel = take & (below >= 5.01)
+    np.testing.assert_allclose(loose[sel], 1.5 * plane_z[sel], rtol=1e-5)
+
+
+def test_rendered_dry_land_lies_before_the_water_plane() -> None:
+    from reflectdepth.data.synth import render_scene
+
+    for seed in (3, 8):  # a river and a pond, with their true plane and metric depth
+        scene = render_scene(seed, 256, 128)
+        gt = scene.depth
+        bounded, moved = plane_bound(
+            gt, scene.mask, scene.K, scene.plane_normal, scene.plane_distance
+        )
+        dry_below = (~scene.mask) & (gt > 0) & (bounded < np.inf)
+        # physics: no dry surface beyond the water along its ray (silhouette pixels aside)
+        assert moved <= 0.002 * dry_below.sum()
+        assert np.all(bounded <= gt + 1e-6)
 
 
 # --------------------------------------------------------------------------------------------

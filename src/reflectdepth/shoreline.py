@@ -14,13 +14,17 @@ clearance ``c``), an edge of a wrong mask, and rays near the horizon, where a sm
 the normal changes the plane depth a lot (relative error ≈ normal error / depression angle;
 rays within ``min_angle_deg`` of the horizon are left out). The medians and the smooth
 correction that use the map are robust to a minority of such pixels.
+
+The same geometry bounds every dry pixel below the horizon, not only the waterline's: its ray
+reaches the dry surface before it reaches the water, so ``z ≤ d / (n·r)``
+(:func:`plane_bound`; equal at a contact, less elsewhere).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["MIN_ANGLE_DEG", "shoreline_depth", "with_shoreline"]
+__all__ = ["MIN_ANGLE_DEG", "plane_bound", "shoreline_depth", "with_shoreline"]
 
 MIN_ANGLE_DEG = 5.0
 """Smallest depression of a shoreline ray below the plane's horizon, in degrees. The plane
@@ -82,3 +86,45 @@ def with_shoreline(stereo: np.ndarray, shore: np.ndarray) -> np.ndarray:
     """The sparse ``stereo`` depth (H, W; 0 = no match) with the ``shore`` depth (H, W, the
     same unit; :func:`shoreline_depth`) where it has no match."""
     return np.where(stereo > 0, stereo, shore)
+
+
+def plane_bound(
+    depth: np.ndarray,
+    water: np.ndarray,
+    K: np.ndarray,
+    normal: np.ndarray,
+    distance: float = 1.0,
+    *,
+    slack: float = 1.0,
+    min_angle_deg: float = MIN_ANGLE_DEG,
+) -> tuple[np.ndarray, int]:
+    """The dry depth limited to the water plane's along each ray below the horizon.
+
+    Args:
+        depth: ``(H, W)`` z-depth in the unit of ``distance`` (``<= 0``: none, kept).
+        water: ``bool (H, W)`` water mask (its pixels are kept).
+        K: ``(3, 3)`` intrinsics in pixels.
+        normal: ``(3,)`` the plane's normal (camera → water; normalised here).
+        distance: the plane's distance ``d``.
+        slack: the limit is ``slack`` times the plane's depth.
+        min_angle_deg: rays less than this far below the plane's horizon are left as they
+            are (there a small error of the normal moves the plane's depth a lot).
+
+    Returns:
+        ``float32 (H, W)``: ``depth`` with each dry pixel's value at most ``slack·d / (n·r)``,
+        and how many pixels that moved.
+    """
+    depth = np.asarray(depth, np.float32)
+    h, w = depth.shape
+    K = np.asarray(K, np.float64)
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    y = (v - K[1, 2]) / K[1, 1]
+    x = (u - K[0, 2] - K[0, 1] * y) / K[0, 0]
+    n = np.asarray(normal, np.float64).reshape(3)
+    n = n / np.linalg.norm(n)
+    denom = n[0] * x + n[1] * y + n[2]
+    usable = denom >= np.sin(np.radians(min_angle_deg)) * np.sqrt(x * x + y * y + 1.0)
+    usable &= ~np.asarray(water, bool)
+    bound = np.where(usable, slack * distance / np.maximum(denom, 1e-12), np.inf)
+    moved = usable & (depth > bound) & (depth > 0)
+    return np.where(moved, bound, depth).astype(np.float32), int(moved.sum())

@@ -352,6 +352,8 @@ def adapt(
         own = [i.get("stereo_slope") for i in prepared.info]
         slopes = photo_slopes(own, measured, cfg.prior_slope_photo)
     prepared = prepared.with_prior_slope(slopes)
+    if cfg.prior_bound:
+        prepared = prepared.with_prior_bound()
     if cfg.shoreline_targets != "none":
         planes = (
             ("reflection",) if cfg.shoreline_targets == "reflection" else ("reflection", "network")

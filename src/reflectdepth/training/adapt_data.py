@@ -113,6 +113,30 @@ class PreparedPhotos:
         tensors = {**self.tensors, "prior": torch.from_numpy(scaled)}
         return PreparedPhotos(tensors, self.names, self.skipped, self.info)
 
+    def with_prior_bound(self, min_cells: int = 20) -> PreparedPhotos:
+        """A copy whose ``prior`` keeps each dry cell below the horizon no farther than the
+        water plane (:func:`reflectdepth.shoreline.plane_bound` at network size, the photo's
+        ``normal`` at unit distance), the prior first levelled to the photo's stereo depth
+        (the median ratio over its matched dry cells) and the bound taken back to the
+        prior's own level; only photos whose plane is the reflection's with ``min_cells``
+        matched cells."""
+        from reflectdepth.shoreline import plane_bound
+
+        prior = self.tensors["prior"].numpy().copy()
+        stereo, masks, Ks, normals = (
+            self.tensors[k].numpy() for k in ("stereo", "mask", "K", "normal")
+        )
+        for i, meta in enumerate(self.info):
+            water = masks[i, 0] > 0
+            matched = (stereo[i, 0] > 0) & ~water & (prior[i, 0] > 0)
+            if meta.get("plane_source") != "reflection" or matched.sum() < min_cells:
+                continue
+            level = float(np.median(stereo[i, 0][matched] / prior[i, 0][matched]))
+            bounded, _ = plane_bound(prior[i, 0] * level, water, Ks[i], normals[i], 1.0)
+            prior[i, 0] = bounded / level
+        tensors = {**self.tensors, "prior": torch.from_numpy(prior)}
+        return PreparedPhotos(tensors, self.names, self.skipped, self.info)
+
     def with_shoreline(self, planes: Sequence[str] = ("reflection",)) -> PreparedPhotos:
         """A copy whose ``stereo`` targets also hold the plane's depth at each photo's
         waterline where they have no match (:func:`reflectdepth.shoreline.shoreline_depth`

@@ -327,6 +327,13 @@ class AdaptConfig(CommonConfig):
     # with the folder's slope (prior_slope null): each photo's prior takes the folder slope
     # moved this fraction of the way to the photo's own stereo slope (0 = the folder's)
     prior_slope_photo: float = 0.0
+    # the prior's dry depth below the horizon limited to the water plane's (a dry surface
+    # lies before the water along its ray; reflectdepth.shoreline.plane_bound), each photo
+    # levelled by its stereo depth first; photos without a reflection plane and stereo keep
+    # theirs. The held-out waterline's shape gains (0.075 -> 0.061 AbsRel), but the far
+    # land's level beside the water is lost on photos we did not make (findings §26 (b)):
+    # false stays
+    prior_bound: bool = False
     # the pose net learns each photo's reflection normal (where it has one), so that its
     # normal, the fallback where the reflection finds no plane, fits the user's photos;
     # 0 = keep the initial pose net
