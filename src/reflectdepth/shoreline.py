@@ -70,16 +70,24 @@ def shoreline_depth(
         edge &= dry[gap - k : h - 1 - k]
     rows, cols = np.nonzero(edge)
     rows = rows + gap  # the edge's own dry pixel
-    # the rays of those pixels only (pixel_rays' closed form; unit z)
+    denom, usable = _plane_rays(K, normal, rows, cols, min_angle_deg)
+    out[rows[usable] - gap, cols[usable]] = (distance / denom[usable]).astype(np.float32)
+    return out
+
+
+def _plane_rays(
+    K: np.ndarray, normal: np.ndarray, rows: np.ndarray, cols: np.ndarray, min_angle_deg: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """``n·r`` of the rays ``r = K⁻¹[u, v, 1]ᵀ`` (unit z; pixel_rays' closed form) of the
+    pixels ``(rows, cols)``, and whether each ray is at least ``min_angle_deg`` below the
+    plane's horizon."""
     K = np.asarray(K, np.float64)
     y = (rows - K[1, 2]) / K[1, 1]
     x = (cols - K[0, 2] - K[0, 1] * y) / K[0, 0]
     n = np.asarray(normal, np.float64).reshape(3)
     n = n / np.linalg.norm(n)
     denom = n[0] * x + n[1] * y + n[2]
-    usable = denom >= np.sin(np.radians(min_angle_deg)) * np.sqrt(x * x + y * y + 1.0)
-    out[rows[usable] - gap, cols[usable]] = (distance / denom[usable]).astype(np.float32)
-    return out
+    return denom, denom >= np.sin(np.radians(min_angle_deg)) * np.sqrt(x * x + y * y + 1.0)
 
 
 def with_shoreline(stereo: np.ndarray, shore: np.ndarray) -> np.ndarray:
@@ -115,15 +123,8 @@ def plane_bound(
         and how many pixels that moved.
     """
     depth = np.asarray(depth, np.float32)
-    h, w = depth.shape
-    K = np.asarray(K, np.float64)
-    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
-    y = (v - K[1, 2]) / K[1, 1]
-    x = (u - K[0, 2] - K[0, 1] * y) / K[0, 0]
-    n = np.asarray(normal, np.float64).reshape(3)
-    n = n / np.linalg.norm(n)
-    denom = n[0] * x + n[1] * y + n[2]
-    usable = denom >= np.sin(np.radians(min_angle_deg)) * np.sqrt(x * x + y * y + 1.0)
+    rows, cols = np.mgrid[0 : depth.shape[0], 0 : depth.shape[1]].astype(np.float64)
+    denom, usable = _plane_rays(K, normal, rows, cols, min_angle_deg)
     usable &= ~np.asarray(water, bool)
     bound = np.where(usable, slack * distance / np.maximum(denom, 1e-12), np.inf)
     moved = usable & (depth > bound) & (depth > 0)
