@@ -125,14 +125,15 @@ def pose_angles(pose_net: torch.nn.Module, held: PreparedPhotos) -> np.ndarray:
 
 @torch.no_grad()
 def score(
-    weights: Path, held: PreparedPhotos, slope: float | None = None
+    weights: Path, held: PreparedPhotos, slope: float | None = None, pose_net: bool = True
 ) -> tuple[float, float, float | None, int, str, str]:
     """(mean stereo AbsRel, mean half-photo level AbsRel, folder slope, photos scored, the
     pose net's mean / median angle to the reflection normals, the waterline AbsRel and the
     share beyond the plane as two table cells) of the bundle's networks; the depth's log
-    scaled by ``slope`` about its dry median first where one is given."""
+    scaled by ``slope`` about its dry median first where one is given; ``pose_net`` false
+    leaves the pose net's angles out (``"-"``)."""
     nets, _ = load_networks(weights)
-    angles = pose_angles(nets["pose"].eval(), held)
+    angles = pose_angles(nets["pose"].eval(), held) if pose_net else np.zeros(0)
     pose = f"{angles.mean():.2f} / {np.median(angles):.2f} ({len(angles)})" if len(angles) else "-"
     net = nets["depth"].eval()
     errors, levels, slopes, lines, beyond = [], [], [], [], []
@@ -166,11 +167,11 @@ def score(
 
 def post_slope_row(weights: Path, trained_on: PreparedPhotos, held: PreparedPhotos) -> None:
     """The table row of ``weights`` with its folder slope on ``trained_on`` applied."""
-    own = score(weights, trained_on)[2]
+    own = score(weights, trained_on, pose_net=False)[2]
     if own is None:
         print("| + its own photos' folder slope: too few photos with stereo | | | | | | | | | |")
         return
-    err, level, slope, n, _, edge = score(weights, held, own)
+    err, level, slope, n, _, edge = score(weights, held, own, pose_net=False)
     print(f"| + its own photos' folder slope {own:.3f} | {err:.4f} | {level:.4f} | {slope:.3f} "
           f"| {edge} | {n} | | | |", flush=True)  # fmt: skip
 
