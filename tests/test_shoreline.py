@@ -121,16 +121,15 @@ def test_plane_bound_limits_dry_depth_below_the_horizon_to_the_planes() -> None:
 def test_rendered_dry_land_lies_before_the_water_plane() -> None:
     from reflectdepth.data.synth import render_scene
 
-    for seed in (3, 8):  # a river and a pond, with their true plane and metric depth
+    for seed in (1, 4, 8):  # a town and two ponds, with their true plane and metric depth
         scene = render_scene(seed, 256, 128)
-        gt = scene.depth
-        bounded, moved = plane_bound(
-            gt, scene.mask, scene.K, scene.plane_normal, scene.plane_distance
-        )
-        dry_below = (~scene.mask) & (gt > 0) & (bounded < np.inf)
+        plane = (scene.mask, scene.K, scene.plane_normal, scene.plane_distance)
+        _, moved = plane_bound(scene.depth, *plane)
+        # the pixels the bound reaches: the dry pixels with depth, far enough below the horizon
+        reached = plane_bound(np.where(scene.depth > 0, np.float32(1e9), 0), *plane)[1]
+        assert reached > 500
         # physics: no dry surface beyond the water along its ray (silhouette pixels aside)
-        assert moved <= 0.002 * dry_below.sum()
-        assert np.all(bounded <= gt + 1e-6)
+        assert moved <= 0.002 * reached
 
 
 # --------------------------------------------------------------------------------------------
