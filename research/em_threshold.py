@@ -54,22 +54,11 @@ def main() -> None:
     args = ap.parse_args()
     from adapt_batchnorm import probabilities
     from mask_hysteresis import pooled
+    from seg_self_training import load_inputs
 
-    from reflectdepth.data.dataset import WaterSceneDataset
-    from reflectdepth.predictor import Predictor
     from reflectdepth.training.adapt_batchnorm import folder_batches, recalibrate_batchnorm
-    from reflectdepth.training.adapt_data import find_photos
 
-    torch.set_num_threads(2)
-    predictor = Predictor.from_weights(args.weights, runtime="torch")
-    size = predictor.network_size or (256, 128)
-    paths = [str(p.path) for p in find_photos(args.folder)]
-    sets = {}
-    for data in args.data:
-        ds = WaterSceneDataset(data, split=None)
-        images = torch.stack([ds[i]["image"] for i in range(len(ds))])
-        gt = torch.stack([ds[i]["mask"][0] for i in range(len(ds))]).numpy() > 0.5
-        sets[data] = (images, gt)
+    predictor, size, paths, sets = load_inputs(args.weights, args.folder, args.data)
     net = predictor.seg_net.eval()
     recalibrate_batchnorm(net, folder_batches(paths, size))
     folder = torch.cat(list(folder_batches(paths, size)))

@@ -47,8 +47,8 @@ def main() -> None:
         )
         pred = predictor.predict(rgb, K=photo.K)
         depth = pred.network_depth
-        _, moved = plane_bound(depth, pred.mask, pred.K, pred.normal, pred.distance)
-        beyond = plane_bound(depth, pred.mask, pred.K, pred.normal, pred.distance)[0] < depth
+        bounded, moved = plane_bound(depth, pred.mask, pred.K, pred.normal, pred.distance)
+        beyond = bounded < depth
         row[0].imshow(np.log(np.where(pred.mask, np.nan, np.maximum(depth, 1e-3))), cmap="magma_r")
         row[0].set_title(f"{name}: network depth, log (water blank)", fontsize=9)
         over = rgb.copy()

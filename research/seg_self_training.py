@@ -69,6 +69,27 @@ def self_train(net, images, target, weight, steps: int, batch: int, lr: float, s
     return student.eval()
 
 
+def load_inputs(weights, folder: str, data: list[str]):
+    """``(predictor, network size (W, H), the folder's photo paths, {set: (images (N, 3, H, W),
+    GT water masks bool (N, H, W))})``: the torch predictor of ``weights`` (on two threads),
+    the unlabeled folder and the labelled sets a segmentation study scores."""
+    from reflectdepth.data.dataset import WaterSceneDataset
+    from reflectdepth.predictor import Predictor
+    from reflectdepth.training.adapt_data import find_photos
+
+    torch.set_num_threads(2)
+    predictor = Predictor.from_weights(weights, runtime="torch")
+    size = predictor.network_size or (256, 128)
+    paths = [str(p.path) for p in find_photos(folder)]
+    sets = {}
+    for name in data:
+        ds = WaterSceneDataset(name, split=None)
+        images = torch.stack([ds[i]["image"] for i in range(len(ds))])
+        gt = torch.stack([ds[i]["mask"][0] for i in range(len(ds))]).numpy() > 0.5
+        sets[name] = (images, gt)
+    return predictor, size, paths, sets
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--weights", action="append", help="model (default: the shipped one)")
@@ -84,21 +105,9 @@ def main() -> None:
     from adapt_batchnorm import probabilities
     from mask_hysteresis import pooled
 
-    from reflectdepth.data.dataset import WaterSceneDataset
-    from reflectdepth.predictor import Predictor
     from reflectdepth.training.adapt_batchnorm import folder_batches, recalibrate_batchnorm
-    from reflectdepth.training.adapt_data import find_photos
 
-    torch.set_num_threads(2)
-    predictor = Predictor.from_weights(args.weights, runtime="torch")
-    size = predictor.network_size or (256, 128)
-    paths = [str(p.path) for p in find_photos(args.folder)]
-    sets = {}
-    for data in args.data:
-        ds = WaterSceneDataset(data, split=None)
-        images = torch.stack([ds[i]["image"] for i in range(len(ds))])
-        gt = torch.stack([ds[i]["mask"][0] for i in range(len(ds))]).numpy() > 0.5
-        sets[data] = (images, gt)
+    predictor, size, paths, sets = load_inputs(args.weights, args.folder, args.data)
 
     def score(net, label):
         row = []
