@@ -1,6 +1,7 @@
 """Evaluation harness: the DESIGN §8 rows, keys and values, oracle rows, perfect predictor."""
 
 import csv
+import dataclasses
 import hashlib
 import json
 import math
@@ -60,6 +61,26 @@ class PerfectPredictor:
         )  # fmt: skip
 
 
+class FillingPredictor(PerfectPredictor):
+    """The GT mask, but the segmentation's probability misses the water's left half (0.3),
+    which ``mask_fill`` put back into the mask (``filled``) or not."""
+
+    def __init__(self, root, filled):
+        super().__init__(root)
+        self.filled = filled
+
+    def predict(self, image, **kwargs):
+        pred = super().predict(image, **kwargs)
+        prob = pred.mask.astype(np.float32)
+        missed = pred.mask.copy()
+        missed[:, missed.shape[1] // 2 :] = False
+        prob[missed] = 0.3
+        mask = pred.mask if self.filled else prob >= 0.5
+        return dataclasses.replace(
+            pred, water_prob=prob, mask=mask, mask_filled=int(missed.sum()) if self.filled else 0
+        )
+
+
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("data")
@@ -78,6 +99,15 @@ def check_depth_row(row):
         assert 0.0 <= row[k] <= 1.0
     for k in ("abs_rel", "sq_rel", "rmse", "rmse_log"):
         assert row[k] >= 0.0 and math.isfinite(row[k])
+
+
+def test_the_segmentation_scores_are_the_mask_the_depth_was_completed_with(dataset):
+    """Water that ``mask_fill`` added to the mask counts as found; without it the same
+    probability misses it."""
+    filled = evaluate(FillingPredictor(dataset, True), dataset)["segmentation"]
+    plain = evaluate(FillingPredictor(dataset, False), dataset)["segmentation"]
+    assert filled["recall"] == 1.0 and filled["precision"] == 1.0
+    assert plain["recall"] < 0.9 and plain["precision"] == 1.0
 
 
 def test_perfect_predictor_scores_zero_error(dataset):

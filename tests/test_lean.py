@@ -78,7 +78,9 @@ def test_resizes_flip_and_plane_depth_equal_torch():
      ({"tta": "none"}, False, False),
      ({"level": "stereo", "fuse": "stereo", "shoreline": "on"}, True, False),
      ({"plane": "reflection", "level": "stereo", "fuse": "stereo", "shoreline": "off"},
-      True, False)],
+      True, False),
+     ({"plane": "reflection", "level": "stereo", "fuse": "stereo", "mask_fill": "reflection"},
+      False, False)],
 )  # fmt: skip
 def test_lean_predictions_equal_the_torch_predictor(
     tiny_model, cache, scene, options, user_mask, given
@@ -96,6 +98,7 @@ def test_lean_predictions_equal_the_torch_predictor(
     np.testing.assert_allclose(got.normal, want.normal, atol=1e-5)
     np.testing.assert_allclose(got.depth[same], want.depth[same], rtol=1e-4, atol=1e-5)
     assert abs(got.distance - want.distance) < 1e-5 and got.fused_pixels == want.fused_pixels
+    assert got.mask_filled == want.mask_filled
     assert got.to_json().keys() == want.to_json().keys()
 
 

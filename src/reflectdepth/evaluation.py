@@ -15,7 +15,8 @@ per-image median scaling unless stated):
 ``water``           the same map on GT water pixels (GT mask = 1), scaled by the ``entire``
                     row's factor, so the plane completion is judged at the scene's scale;
 ``segmentation``    average precision, precision, recall, FPR, FNR of the predicted water
-                    probability against the GT mask, pooled over all pixels;
+                    probability against the GT mask, pooled over all pixels (the pixels
+                    ``mask_fill`` adds to the mask score 1: the scores are the mask's);
 ``metric_scale``    entire image WITHOUT median scaling, the depth made metric by the known
                     camera height (``scale = h / d``); only images whose ``cameras.json`` entry
                     gives ``camera_height`` (present when at least one does);
@@ -169,7 +170,7 @@ def evaluate(
         )
         depth = _depth_tensor(pred, gt)
         scored = [("predicted", pred, rows.update(depth, gt, water))]
-        seg.update(torch.from_numpy(pred.water_prob)[None, None].float(), water.float())
+        seg.update(_water_scores(pred, seg.threshold), water.float())
         if known_height:
             scored.append(("metric_scale", pred, {"entire": metric.update(depth, gt)}))
             n_heights += 1
@@ -235,7 +236,7 @@ def _record(
         for key in DEPTH_METRIC_KEYS:
             record[f"{region}_{key}"] = float(values[key][0])
     if pred.mask_source == "predicted":
-        prob = torch.from_numpy(pred.water_prob)[None, None].float()
+        prob = _water_scores(pred, seg.threshold)
         scores = segmentation_metrics(prob, sample["mask"][None], threshold=seg.threshold)
         record.update({f"seg_{key}": value for key, value in scores.items()})
     if bool(sample["has_plane"]) and pred.plane_source != "given":
@@ -244,6 +245,16 @@ def _record(
         gt_normal = sample["plane_normal"].double().numpy()
         record["plane_normal_error_deg"] = normal_angle_deg(np.asarray(pred.normal), gt_normal)
     return record
+
+
+def _water_scores(pred: Prediction, threshold: float) -> torch.Tensor:
+    """``(1, 1, H, W)`` water scores of ``pred``: its probability, and 1 on the pixels the
+    predictor's ``mask_fill`` made water (:attr:`Prediction.mask_filled`), so that the
+    scores at ``threshold`` are the mask the prediction completed its depth with."""
+    prob = np.asarray(pred.water_prob, np.float32)
+    if pred.mask_filled:
+        prob = np.where(np.asarray(pred.mask, bool) & (prob < threshold), np.float32(1), prob)
+    return torch.from_numpy(prob)[None, None].float()
 
 
 def _depth_tensor(pred: Prediction, gt: torch.Tensor) -> torch.Tensor:

@@ -55,6 +55,7 @@ from reflectdepth.predict_options import (
     DEFAULT_THRESHOLD,
     FUSE_SOURCES,
     LEVEL_SOURCES,
+    MASK_FILLS,
     NO_DEFAULT_MODEL,
     PLANE_SOURCES,
     SHORELINE_MODES,
@@ -203,8 +204,8 @@ class LeanPredictor:
     """Image → :class:`Prediction` on onnxruntime (module docstring); one image at a time.
 
     Build it with :meth:`from_weights`. ``plane``, ``level``, ``fuse``, ``depth_slope``,
-    ``tta`` and ``shoreline`` as in :class:`~reflectdepth.predictor.Predictor` (``None`` = the
-    bundle's defaults).
+    ``tta``, ``shoreline`` and ``mask_fill`` as in :class:`~reflectdepth.predictor.Predictor`
+    (``None`` = the bundle's defaults).
     """
 
     runtime = "onnx"
@@ -226,6 +227,7 @@ class LeanPredictor:
         depth_slope: float | None = None,
         tta: str | None = None,
         shoreline: str | None = None,
+        mask_fill: str | None = None,
         threads: int = 0,
     ) -> None:
         from reflectdepth.runtime import onnx_session
@@ -244,7 +246,7 @@ class LeanPredictor:
         }
         options: dict[str, Any] = {
             "plane": plane, "level": level, "fuse": fuse, "depth_slope": depth_slope, "tta": tta,
-            "shoreline": shoreline,
+            "shoreline": shoreline, "mask_fill": mask_fill,
         }  # fmt: skip
         trained = bundle_defaults(self.config, options)
         self.plane = predict_options.one_of("plane", options["plane"], PLANE_SOURCES)
@@ -253,6 +255,7 @@ class LeanPredictor:
         self.depth_slope = predict_options.check_depth_slope(options["depth_slope"])
         self.tta = predict_options.one_of("tta", options["tta"], TTA_MODES)
         self.shoreline = predict_options.one_of("shoreline", options["shoreline"], SHORELINE_MODES)
+        self.mask_fill = predict_options.one_of("mask_fill", options["mask_fill"], MASK_FILLS)
         if threshold is None:
             threshold = DEFAULT_THRESHOLD if trained is None else trained
         self.threshold = predict_options.check_threshold(threshold)
@@ -374,7 +377,14 @@ class LeanPredictor:
             # SIFT is nearly single-threaded: it runs beside the depth and pose networks
             from reflectdepth.reflection_plane import estimate_plane_normal
 
-            estimate = self._worker().submit(estimate_plane_normal, rgb, water, K)
+            candidates = None
+            if self.mask_fill == "reflection" and user is None:
+                from reflectdepth.reflection_mask import fill_candidates
+
+                candidates = fill_candidates(water, prob)
+            estimate = self._worker().submit(
+                estimate_plane_normal, rgb, water, K, candidates=candidates
+            )
         depth_n = self._run("depth", image=x_n[None], mask=mask_n[None, None])["depth"][0, 0]
         if self.tta == "flip":
             flipped = self._run(
@@ -391,15 +401,22 @@ class LeanPredictor:
         )
         normal = pose["normal"][0].astype(np.float32)
         distance = float(pose["distance"][0])
-        source, checks, rejected = "network", [], None
+        source, checks, rejected, filled = "network", [], None, 0
         if given is not None:
             normal, source = (given / np.linalg.norm(given)).astype(np.float32), "given"
         if estimate is not None:
             from reflectdepth.reflection_plane import choose_normal
 
-            chosen, checks, rejected = choose_normal(estimate.result(), water, K, normal)
+            found = estimate.result()
+            chosen, checks, rejected = choose_normal(found, water, K, normal)
             if chosen is not None:
                 source, normal = "reflection", chosen.astype(np.float32)
+                if found.keypoints is not None:  # mask_fill="reflection"
+                    from reflectdepth.reflection_mask import fill_missed_water
+
+                    water, filled = fill_missed_water(
+                        found, water, prob, K, chosen, candidates=candidates
+                    )
         if source == "network":
             checks = checks + _network_checks(normal, water, K)
         stereo = shore = None
@@ -463,6 +480,7 @@ class LeanPredictor:
             rejected_normal=rejected,
             fused_pixels=fused,
             level_factor=level_factor,
+            mask_filled=filled,
         )
 
     @staticmethod

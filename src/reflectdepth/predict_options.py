@@ -37,6 +37,12 @@ DEFAULT_TTA = "flip"
 SHORELINE_MODES = ("off", "on")
 #: ``shoreline`` of a bundle that names none.
 DEFAULT_SHORELINE = "on"
+#: ``mask_fill="reflection"``: land below the horizon that the reflection's SIFT matches
+#: show to be a reflection becomes water (:mod:`reflectdepth.reflection_mask`); the choices
+#: are the mask as the segmentation gives it and that.
+MASK_FILLS = ("off", "reflection")
+#: ``mask_fill`` of a bundle that names none.
+DEFAULT_MASK_FILL = "reflection"
 #: ``precision="auto"``: bf16 where the device has native bf16 (and the torch runtime runs
 #: the networks), else fp32 -- :func:`resolve_precision`.
 AUTO_PRECISION = "auto"
@@ -58,12 +64,13 @@ def default_weights_path() -> Path:
 
 
 def bundle_defaults(config: Mapping[str, Any], options: MutableMapping[str, Any]) -> float | None:
-    """Fill the ``plane``, ``level``, ``refine``, ``fuse``, ``depth_slope``, ``tta`` and
-    ``shoreline`` entries of ``options`` that are ``None`` or missing from a weights bundle's
-    JSON ``config``: its ``"predict"`` entry, else what the model was trained with (a model
-    trained on the reflection plane or the photometric level uses it; ``depth_slope`` 1,
-    ``tta`` :data:`DEFAULT_TTA`, ``shoreline`` :data:`DEFAULT_SHORELINE`). Returns the
-    bundle's water threshold (``None`` = default)."""
+    """Fill the ``plane``, ``level``, ``refine``, ``fuse``, ``depth_slope``, ``tta``,
+    ``shoreline`` and ``mask_fill`` entries of ``options`` that are ``None`` or missing from
+    a weights bundle's JSON ``config``: its ``"predict"`` entry, else what the model was
+    trained with (a model trained on the reflection plane or the photometric level uses it;
+    ``depth_slope`` 1, ``tta`` :data:`DEFAULT_TTA`, ``shoreline`` :data:`DEFAULT_SHORELINE`,
+    ``mask_fill`` :data:`DEFAULT_MASK_FILL`). Returns the bundle's water threshold
+    (``None`` = default)."""
     train = config.get("train_config") or {}
     defaults = config.get("predict") or {}
     if options.get("plane") is None:
@@ -81,6 +88,8 @@ def bundle_defaults(config: Mapping[str, Any], options: MutableMapping[str, Any]
         options["tta"] = str(defaults.get("tta", DEFAULT_TTA))
     if options.get("shoreline") is None:
         options["shoreline"] = str(defaults.get("shoreline", DEFAULT_SHORELINE))
+    if options.get("mask_fill") is None:
+        options["mask_fill"] = str(defaults.get("mask_fill", DEFAULT_MASK_FILL))
     threshold = train.get("seg_threshold", train.get("threshold"))
     return None if threshold is None else float(threshold)
 
@@ -142,8 +151,8 @@ def model_description(
 ) -> dict[str, Any]:
     """The JSON description of a predictor recorded next to outputs: its ``source``,
     ``network_size``, ``threshold``, ``runtime``, ``precision``, ``plane``, ``level``,
-    ``fuse``, ``depth_slope``, ``tta`` and ``shoreline`` attributes, the ``networks``'
-    configs and the ``device``."""
+    ``fuse``, ``depth_slope``, ``tta``, ``shoreline`` and ``mask_fill`` attributes, the
+    ``networks``' configs and the ``device``."""
     size = predictor.network_size
     return {
         "weights": predictor.source,
@@ -156,6 +165,7 @@ def model_description(
         "depth_slope": predictor.depth_slope,
         "tta": predictor.tta,
         "shoreline": predictor.shoreline,
+        "mask_fill": predictor.mask_fill,
     }
 
 

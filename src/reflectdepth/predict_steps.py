@@ -131,25 +131,45 @@ def network_checks(normal: torch.Tensor, mask: torch.Tensor, K: torch.Tensor) ->
 
 
 def reflection_normal(
-    x: torch.Tensor, mask: torch.Tensor, K: torch.Tensor, normal: torch.Tensor, i: int
-) -> tuple[str, list[str], dict[str, Any] | None]:
+    x: torch.Tensor,
+    mask: torch.Tensor,
+    K: torch.Tensor,
+    normal: torch.Tensor,
+    i: int,
+    prob: torch.Tensor | None = None,
+) -> tuple[str, list[str], dict[str, Any] | None, int]:
     """Put the reflection estimate of image ``x`` (3, H, W; water ``mask`` (H, W), ``K``
     (3, 3)) in ``normal[i]`` when it passes the plausibility check against the mask and
     the pose net's ``normal[i]``. Returns which normal image ``i`` got (``"reflection"``
-    or ``"network"``), the :attr:`Prediction.plane_checks` lines and the rejected
-    estimate (:attr:`Prediction.rejected_normal`)."""
+    or ``"network"``), the :attr:`Prediction.plane_checks` lines, the rejected
+    estimate (:attr:`Prediction.rejected_normal`) and the water pixels added to ``mask``.
+    With the water probability ``prob`` (H, W) given, a reflection normal also fills the
+    missed water its seeds mark into ``mask``, in place
+    (:func:`~reflectdepth.reflection_mask.fill_missed_water`)."""
     from reflectdepth.reflection_plane import choose_normal, estimate_plane_normal
 
     rgb = image_to_uint8(x)
     mask_np, K_np = mask.cpu().numpy(), K.double().cpu().numpy()
-    estimate = estimate_plane_normal(rgb, mask_np, K_np)
+    candidates = None
+    if prob is not None:
+        from reflectdepth.reflection_mask import fill_candidates, fill_missed_water
+
+        prob_np = prob.float().cpu().numpy()
+        candidates = fill_candidates(mask_np, prob_np)
+    estimate = estimate_plane_normal(rgb, mask_np, K_np, candidates=candidates)
     chosen, checks, rejected = choose_normal(
         estimate, mask_np, K_np, normal[i].double().cpu().numpy()
     )
     if chosen is None:
-        return "network", checks, rejected
+        return "network", checks, rejected, 0
     normal[i] = torch.from_numpy(chosen).to(normal)
-    return "reflection", [], None
+    added = 0
+    if prob is not None:
+        filled, added = fill_missed_water(
+            estimate, mask_np, prob_np, K_np, chosen, candidates=candidates
+        )
+        mask.copy_(torch.from_numpy(filled))
+    return "reflection", [], None, added
 
 
 # --------------------------------------------------------------------------------------------

@@ -53,6 +53,8 @@ class Prediction:
         fused_pixels: dry pixels whose stereo (or shoreline) depth corrected the network
             depth (``fuse="stereo"``, :func:`~reflectdepth.mirror_stereo.stereo_correction`);
             0 = no fusion.
+        mask_filled: land pixels the reflection showed to be water and ``mask`` now counts
+            as water (``mask_fill="reflection"``, :mod:`reflectdepth.reflection_mask`).
     """
 
     depth: np.ndarray
@@ -76,6 +78,7 @@ class Prediction:
     rejected_normal: dict[str, Any] | None = None
     fused_pixels: int = 0
     level_factor: float = 1.0
+    mask_filled: int = 0
 
     @property
     def size(self) -> tuple[int, int]:
@@ -108,6 +111,7 @@ class Prediction:
             "depth_level": self.level_source,
             "depth_level_factor": float(self.level_factor),
             "stereo_fusion_pixels": int(self.fused_pixels),
+            "mask_filled_pixels": int(self.mask_filled),
             "refine_steps": self.refine_steps,
             **({"refine": self.info} if self.info else {}),
         }

@@ -48,6 +48,7 @@ from reflectdepth.predict_options import (
     DEFAULT_THRESHOLD,
     FUSE_SOURCES,
     LEVEL_SOURCES,
+    MASK_FILLS,
     NO_DEFAULT_MODEL,
     PLANE_SOURCES,
     PRECISIONS,
@@ -133,6 +134,10 @@ class Predictor:
         tta: ``"flip"`` averages the depth net's output with its un-flipped output on the
             left-right flipped input (image and mask; one more depth forward); ``"none"`` runs
             it once. Bundles default to :data:`~reflectdepth.predict_options.DEFAULT_TTA`.
+        mask_fill: ``"reflection"``: where the plane is the reflection's, land below its
+            horizon that the reflection's SIFT matches show to be a reflection becomes water
+            (:mod:`reflectdepth.reflection_mask`; :attr:`Prediction.mask_filled` pixels);
+            ``"off"``: the segmentation's mask. A user's mask is never changed.
 
     The defaults of precision, channels-last and compile are the measured winners of
     ``reflectdepth bench`` on CPU (BENCHMARKS.md, "Performance" sections).
@@ -158,6 +163,7 @@ class Predictor:
         depth_slope: float = 1.0,
         tta: str = "none",
         shoreline: str = "off",
+        mask_fill: str = "off",
     ) -> None:
         missing = [name for name in ("depth", "pose") if name not in networks]
         if missing:
@@ -194,6 +200,7 @@ class Predictor:
         self.depth_slope = predict_options.check_depth_slope(depth_slope)
         self.tta = one_of("tta", tta, TTA_MODES)
         self.shoreline = one_of("shoreline", shoreline, SHORELINE_MODES)
+        self.mask_fill = one_of("mask_fill", mask_fill, MASK_FILLS)
         self.channels_last, self.compile = bool(channels_last), bool(compile)
         self._infer = self._inference_networks()
 
@@ -452,12 +459,16 @@ class Predictor:
             sources = ["given" if n is not None else "network" for n in plane_normals]
             checks: list[list[str]] = [[] for _ in range(b)]
             rejected: list[dict[str, Any] | None] = [None] * b
+            filled = [0] * b
             if self.plane == "reflection":
                 normal = normal.clone()
+                fill = self.mask_fill == "reflection" and user_mask is None
                 for i, given in enumerate(plane_normals):
                     if given is None:
-                        sources[i], checks[i], rejected[i] = predict_steps.reflection_normal(
-                            x[i], mask[i, 0], K[i], normal, i
+                        sources[i], checks[i], rejected[i], filled[i] = (
+                            predict_steps.reflection_normal(
+                                x[i], mask[i, 0], K[i], normal, i, prob[i, 0] if fill else None
+                            )
                         )
             for i, source in enumerate(sources):
                 if source == "network":
@@ -509,6 +520,7 @@ class Predictor:
                     plane_checks=checks[i],
                     rejected_normal=rejected[i],
                     fused_pixels=fused[i],
+                    mask_filled=filled[i],
                 )
             )
         return out

@@ -71,6 +71,10 @@ class PlaneEstimate:
         inliers: correspondences within the threshold of the final epipole.
         p, q: ``(inliers, 2)`` those correspondences' pixels (scene point, reflection), for
             :func:`choose_normal`'s fusion with the pose net's normal; ``None`` = not kept.
+        keypoints: the keypoints, candidates' included, where
+            :func:`estimate_plane_normal` was given ``candidates``; else ``None``.
+        water_nearest: ``(N, 2)`` distances of each dry keypoint's two nearest water
+            descriptors (the plane's matching), kept with ``keypoints``; else ``None``.
     """
 
     normal: np.ndarray | None
@@ -78,6 +82,8 @@ class PlaneEstimate:
     inliers: int
     p: np.ndarray | None = None
     q: np.ndarray | None = None
+    keypoints: ReflectionKeypoints | None = None
+    water_nearest: np.ndarray | None = None
 
 
 def normal_angle_deg(a: np.ndarray, b: np.ndarray) -> float:
@@ -183,6 +189,10 @@ class ReflectionKeypoints:
             own (unflipped) coordinates.
         water_descriptors: ``float32 (M, 128)``.
         width: the photo's width in pixels.
+        candidates: ``(C, 2)`` pixels of the flipped view's keypoints on the ``candidates``
+            of :func:`reflection_keypoints` (land that may be missed water), photo
+            coordinates; empty without them.
+        candidate_descriptors: ``float32 (C, 128)``.
     """
 
     dry: np.ndarray
@@ -190,10 +200,18 @@ class ReflectionKeypoints:
     water: np.ndarray
     water_descriptors: np.ndarray
     width: int
+    candidates: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))
+    candidate_descriptors: np.ndarray = dataclasses.field(
+        default_factory=lambda: np.zeros((0, 128), np.float32)
+    )
 
 
 def reflection_keypoints(
-    image: np.ndarray, mask: np.ndarray, *, contrast_threshold: float = 0.01
+    image: np.ndarray,
+    mask: np.ndarray,
+    *,
+    contrast_threshold: float = 0.01,
+    candidates: np.ndarray | None = None,
 ) -> ReflectionKeypoints | None:
     """Keypoints of the dry part of ``image`` and of its water flipped upside down.
 
@@ -201,6 +219,10 @@ def reflection_keypoints(
         image: ``uint8 (H, W, 3)`` RGB (or ``(H, W)`` gray).
         mask: ``bool (H, W)`` water.
         contrast_threshold: SIFT's detection threshold (low: the reflection is dim).
+        candidates: ``bool (H, W)`` dry pixels whose flipped view's keypoints are wanted as
+            well (:mod:`reflectdepth.reflection_mask`); the water's keypoints are the same
+            with or without them (one detection over both: SIFT keeps a mask's keypoints
+            after detecting over the whole image).
 
     Returns:
         :class:`ReflectionKeypoints`, or ``None`` when the mask is empty or full or either
@@ -214,17 +236,24 @@ def reflection_keypoints(
     clahe = cv2.createCLAHE(clipLimit=3.0, tileGridSize=(4, 4))
     sift = cv2.SIFT_create(contrastThreshold=contrast_threshold, edgeThreshold=20)
     dry = (~mask).astype(np.uint8) * 255
-    water_flipped = np.ascontiguousarray(mask[::-1]).astype(np.uint8) * 255
+    seen = mask if candidates is None else mask | np.asarray(candidates, bool)
+    flipped = np.ascontiguousarray(seen[::-1]).astype(np.uint8) * 255
     keys_a, desc_a = sift.detectAndCompute(clahe.apply(gray), dry)
-    keys_b, desc_b = sift.detectAndCompute(
-        clahe.apply(np.ascontiguousarray(gray[::-1])), water_flipped
-    )
-    if desc_a is None or desc_b is None or len(keys_a) < 2 or len(keys_b) < 2:
+    keys_b, desc_b = sift.detectAndCompute(clahe.apply(np.ascontiguousarray(gray[::-1])), flipped)
+    if desc_a is None or desc_b is None:
         return None
-    a = np.array([k.pt for k in keys_a], np.float64)
-    b = np.array([k.pt for k in keys_b], np.float64)
+    b = np.array([k.pt for k in keys_b], np.float64).reshape(-1, 2)
+    # which mask a keypoint passed: the pixel OpenCV's mask filter reads, (int)(x + 0.5)
+    rows = np.minimum((b[:, 1] + 0.5).astype(int), height - 1)
+    on_water = mask[::-1][rows, np.minimum((b[:, 0] + 0.5).astype(int), width - 1)]
     b[:, 1] = height - 1 - b[:, 1]  # undo the flip: the reflection's pixels
-    return ReflectionKeypoints(a, desc_a.astype(np.float32), b, desc_b.astype(np.float32), width)
+    if len(keys_a) < 2 or on_water.sum() < 2:
+        return None
+    desc_b = desc_b.astype(np.float32)
+    return ReflectionKeypoints(
+        np.array([k.pt for k in keys_a], np.float64), desc_a.astype(np.float32),
+        b[on_water], desc_b[on_water], width, b[~on_water], desc_b[~on_water],
+    )  # fmt: skip
 
 
 def reflection_correspondences(
@@ -251,8 +280,16 @@ def reflection_correspondences(
         :func:`reflection_keypoints`'.
     """
     keypoints = reflection_keypoints(image, mask, contrast_threshold=contrast_threshold)
+    return _correspondences(keypoints, ratio, column_band)[:2]
+
+
+def _correspondences(
+    keypoints: ReflectionKeypoints | None, ratio: float = 0.8, column_band: float = 0.15
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """:func:`reflection_correspondences` of keypoints found already, and the distances
+    ``(N, 2)`` of each dry keypoint's two nearest water keypoints (``None`` without any)."""
     if keypoints is None:
-        return np.zeros((0, 2)), np.zeros((0, 2))
+        return np.zeros((0, 2)), np.zeros((0, 2)), None
     a, b = keypoints.dry, keypoints.water
     two, dist = _two_nearest(keypoints.dry_descriptors, keypoints.water_descriptors)
     best = b[two[:, 0]]
@@ -261,7 +298,7 @@ def reflection_correspondences(
         & (np.abs(a[:, 0] - best[:, 0]) < column_band * keypoints.width)
         & (best[:, 1] > a[:, 1])  # the reflection lies below its source
     )
-    return a[keep], best[keep]
+    return a[keep], best[keep], dist
 
 
 def _two_nearest(
@@ -292,6 +329,7 @@ def estimate_plane_normal(
     *,
     min_inliers: int = 4,
     threshold_px: float = 1.0,
+    candidates: np.ndarray | None = None,
 ) -> PlaneEstimate:
     """The water-plane normal of one photo from its reflection (module docstring).
 
@@ -299,15 +337,20 @@ def estimate_plane_normal(
         image: ``uint8 (H, W, 3)`` RGB; mask ``bool (H, W)`` water; ``K`` ``(3, 3)`` pixels.
         min_inliers: fewer agreeing correspondences give ``normal=None``.
         threshold_px: RANSAC inlier distance (pixels at the image's resolution).
+        candidates: ``bool (H, W)`` land that may be missed water: the keypoints are kept
+            in :attr:`PlaneEstimate.keypoints` with those of the candidates' flipped view
+            (:mod:`reflectdepth.reflection_mask`); the normal is the same without them.
     """
-    p, q = reflection_correspondences(image, mask)
+    keypoints = reflection_keypoints(image, mask, candidates=candidates)
+    p, q, dist = _correspondences(keypoints)
+    kept = {} if candidates is None else {"keypoints": keypoints, "water_nearest": dist}
     if len(p) < min_inliers:
-        return PlaneEstimate(None, len(p), 0)
+        return PlaneEstimate(None, len(p), 0, **kept)
     normal, inliers = normal_from_correspondences(p, q, K, threshold_px=threshold_px)
     count = int(inliers.sum())
     if count < min_inliers:
-        return PlaneEstimate(None, len(p), count)
-    return PlaneEstimate(normal, len(p), count, p[inliers], q[inliers])
+        return PlaneEstimate(None, len(p), count, **kept)
+    return PlaneEstimate(normal, len(p), count, p[inliers], q[inliers], **kept)
 
 
 # --------------------------------------------------------------------------------------------

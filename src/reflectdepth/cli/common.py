@@ -92,10 +92,19 @@ def add_model_args(p: argparse.ArgumentParser, precision: str = "fp32") -> None:
         "25 %% lower on our scenes, findings §23); off: the stereo depth alone; default: the "
         "model's (on unless its bundle says otherwise)",
     )  # fmt: skip
+    p.add_argument(
+        "--mask-fill", choices=["off", "reflection"], default=None,
+        help="reflection: land below the horizon that the reflection shows to be a "
+        "reflection (a dry SIFT keypoint matched there on its epipolar line) becomes water, "
+        "with its connected region of water probability >= 0.2 (for calm water mirroring "
+        "its shore so clearly that the segmentation takes it for land; no extra SIFT, one "
+        "more descriptor match); off: the segmentation's mask; default: the model's (off "
+        "unless its bundle says otherwise)",
+    )  # fmt: skip
 
 
 #: The prediction options the shared arguments above give (None = the model's default).
-PREDICT_CHOICES = ("plane", "level", "fuse", "depth_slope", "tta", "shoreline")
+PREDICT_CHOICES = ("plane", "level", "fuse", "depth_slope", "tta", "shoreline", "mask_fill")
 
 
 def model_kwargs(args: argparse.Namespace) -> dict:

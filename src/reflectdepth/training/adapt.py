@@ -332,7 +332,7 @@ def adapt(
     else:
         predictor = Predictor.from_bundle(
             nets, init_config, [init_path], plane="reflection", level="network", fuse="none",
-            tta=cfg.prepare_tta, shoreline="off", runtime="torch",
+            tta=cfg.prepare_tta, shoreline="off", mask_fill="off", runtime="torch",
         )  # fmt: skip
         prepared = prepare_photos(
             photos, predictor, network_size, fov=fov, intrinsics=intrinsics,
