@@ -46,18 +46,29 @@ def pseudo_labels(net, images: torch.Tensor, lo: float, hi: float):
     return (prob >= hi).float(), ((prob >= hi) | (prob <= lo)).float()
 
 
-def self_train(net, images, target, weight, steps: int, batch: int, lr: float, seed: int):
-    """The student: a copy of ``net`` trained ``steps`` steps on the confident pixels."""
+def self_train(
+    net, images, target, weight, steps: int, batch: int, lr: float, seed: int, source=None
+):
+    """The student: a copy of ``net`` trained ``steps`` steps on the confident pixels. With
+    ``source`` = (images (M, 3, h, w), GT water (M, 1, h, w) float) at the same size, half of
+    each batch is labelled source photos (all pixels weighted 1), so that the student keeps
+    what it knew."""
     from reflectdepth.data.augment import photometric_augment
 
     student = copy.deepcopy(net).eval()  # BatchNorm frozen: its statistics are the folder's
     opt = torch.optim.Adam(student.parameters(), lr=lr)
     gen = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)
+    own = batch if source is None else batch - batch // 2
     for _ in range(steps):
-        idx = torch.randint(len(images), (batch,), generator=gen)
+        idx = torch.randint(len(images), (own,), generator=gen)
         x = torch.stack([photometric_augment(images[i]) for i in idx])
         t, w = target[idx], weight[idx]
+        if source is not None:
+            src = torch.randint(len(source[0]), (batch - own,), generator=gen)
+            x = torch.cat([x, torch.stack([photometric_augment(source[0][i]) for i in src])])
+            t = torch.cat([t, source[1][src]])
+            w = torch.cat([w, torch.ones_like(source[1][src])])
         flip = torch.rand(batch, generator=gen) < 0.5
         x[flip], t[flip], w[flip] = x[flip].flip(-1), t[flip].flip(-1), w[flip].flip(-1)
         logits = student(x).logits
@@ -67,6 +78,25 @@ def self_train(net, images, target, weight, steps: int, batch: int, lr: float, s
         loss.backward()
         opt.step()
     return student.eval()
+
+
+def load_source(root: str, size, limit: int = 400):
+    """Up to ``limit`` photos of a labelled set's train split (evenly spaced) at the network
+    ``size`` (W, H) and their GT water ``(M, 1, h, w)`` float, for :func:`self_train`."""
+    from reflectdepth.data.dataset import WaterSceneDataset
+
+    ds = WaterSceneDataset(root, split="train")
+    pick = np.linspace(0, len(ds) - 1, min(limit, len(ds))).round().astype(int)
+    w, h = size
+    images, masks = [], []
+    for i in pick:
+        sample = ds[int(i)]
+        x = F.interpolate(
+            sample["image"][None], size=(h, w), mode="bilinear", align_corners=False, antialias=True
+        )
+        images.append(x[0].clamp(0, 1))
+        masks.append(F.interpolate(sample["mask"][None].float(), size=(h, w), mode="nearest")[0])
+    return torch.stack(images), torch.stack(masks)
 
 
 def load_inputs(weights, folder: str, data: list[str]):
@@ -101,6 +131,9 @@ def main() -> None:
     ap.add_argument("--lo", type=float, default=0.2)
     ap.add_argument("--hi", type=float, default=0.8)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--source", default=None, help="a labelled set (its train split): half of every batch"
+    )
     args = ap.parse_args()
     from adapt_batchnorm import probabilities
     from mask_hysteresis import pooled
@@ -129,10 +162,13 @@ def main() -> None:
     folder = torch.cat(list(folder_batches(paths, size)))
     target, weight = pseudo_labels(net, folder, args.lo, args.hi)
     t0 = time.time()
-    student = self_train(net, folder, target, weight, args.steps, args.batch, args.lr, args.seed)
+    source = load_source(args.source, size) if args.source else None
+    student = self_train(net, folder, target, weight, args.steps, args.batch, args.lr, args.seed,
+                         source)  # fmt: skip
     print(f"(self-training: {args.steps} steps in {time.time() - t0:.0f} s; "
           f"{100 * float(weight.mean()):.1f} % of the folder's pixels confident)")  # fmt: skip
-    score(student, f"AdaBN + self-training ({args.steps} steps)")
+    mixed = f", half of each batch from {args.source}" if args.source else ""
+    score(student, f"AdaBN + self-training ({args.steps} steps{mixed})")
 
 
 if __name__ == "__main__":
