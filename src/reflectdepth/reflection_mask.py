@@ -33,8 +33,9 @@ MIN_COMPONENT_FRACTION = 0.002
 HORIZON_MARGIN_DEG = 0.5
 """Seeds and their regions lie at least this far below the plane's horizon (degrees)."""
 GROW_LOW = 0.2
-"""Lowest water probability a seed's region grows through (the missed canal water of the
-photos we did not make lies at 0.2-0.5, findings §17)."""
+"""Lowest water probability a seed's region grows through: the lowest limit whose added
+pixels are >= 99 % water on our labelled scenes (0.1: 98.9 %, 0.2: 99.6 %), and the water
+probability at the seeds of a folder of photos we did not make is 0.2-0.5 (findings §27)."""
 
 
 def water_top(mask: np.ndarray) -> np.ndarray:
