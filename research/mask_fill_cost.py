@@ -77,7 +77,7 @@ def main() -> None:
     args = parser.parse_args()
     root = Path(args.photos)
     cams = json.loads((root / "cameras.json").read_text())
-    predictor = LeanPredictor.from_weights(None)
+    predictor = LeanPredictor.from_weights(None, mask_fill="off")  # the segmentation's mask
     names = sorted(p.stem for p in (root / "rgb").iterdir())[:: args.every]
     rows = []
     for name in names:

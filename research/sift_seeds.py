@@ -61,7 +61,7 @@ def main() -> None:
     parser.add_argument("--data", nargs="+", required=True)
     parser.add_argument("--weights", default=None)
     args = parser.parse_args()
-    predictor = Predictor.from_weights(args.weights or default_weights_path())
+    predictor = Predictor.from_weights(args.weights or default_weights_path(), mask_fill="off")
     for data in args.data:
         root = Path(data)
         cams = json.loads((root / "cameras.json").read_text())
