@@ -113,15 +113,17 @@ def main() -> None:
     ap.add_argument(
         "--source", default=None, help="a labelled set (its train split): half of every batch"
     )
+    ap.add_argument("--anchor", type=float, default=0.0, help="weight of the pull to the teacher")
     args = ap.parse_args()
     from adapt_batchnorm import probabilities
     from mask_hysteresis import pooled
-    from seg_self_training import load_source, self_train
+    from seg_self_training import load_source
 
     from reflectdepth.data.dataset import WaterSceneDataset
     from reflectdepth.predictor import Predictor
     from reflectdepth.training.adapt_batchnorm import folder_batches
     from reflectdepth.training.adapt_data import find_photos
+    from reflectdepth.training.adapt_segmentation import self_train
 
     torch.set_num_threads(2)
     predictor = Predictor.from_weights(args.weights, runtime="torch", mask_fill="reflection")
@@ -160,18 +162,20 @@ def main() -> None:
     train = ~held
     source = load_source(args.source, size) if args.source else None
     mixed = f", half of each batch from {args.source}" if args.source else ""
+    mixed += f", anchor {args.anchor:g}" if args.anchor else ""
     for kind in args.kinds:
         target, weight = labels(prob, filled, kind, args.fill_weight)
         t0 = time.time()
         student = self_train(teacher, images[train], target[train], weight[train], args.steps,
-                             args.batch, args.lr, args.seed, source)  # fmt: skip
+                             args.batch, args.lr, args.seed, source, args.anchor,
+                             prob[train])  # fmt: skip
         report(student, f"{kind} labels, {args.steps} steps{mixed} ({time.time() - t0:.0f} s)")
     if args.export:
         from reflectdepth.training.export import export_networks
 
         target, weight = labels(prob, filled, "fill", args.fill_weight)
         student = self_train(teacher, images, target, weight, args.steps, args.batch, args.lr,
-                             args.seed, source)  # fmt: skip
+                             args.seed, source, args.anchor, prob)  # fmt: skip
         out = Path(args.export)
         out.mkdir(parents=True, exist_ok=True)
         note = f"research/seg_fill_training.py on {args.folder}, fill labels"

@@ -21,7 +21,6 @@ them at the photo's resolution, for the shipped statistics, AdaBN, and AdaBN + s
 from __future__ import annotations
 
 import argparse
-import copy
 import sys
 import time
 from pathlib import Path
@@ -32,52 +31,7 @@ import torch.nn.functional as F
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
-
-def pseudo_labels(net, images: torch.Tensor, lo: float, hi: float):
-    """Targets ``(N, 1, h, w)`` (1 water, 0 dry) and their weights (1 confident, 0 ignored)
-    from ``net``'s flip-averaged probability on ``images`` ``(N, 3, h, w)``."""
-    with torch.no_grad():
-        probs = []
-        for i in range(0, len(images), 16):
-            x = images[i : i + 16]
-            p = net(x).prob + net(x.flip(-1)).prob.flip(-1)
-            probs.append(0.5 * p)
-        prob = torch.cat(probs)
-    return (prob >= hi).float(), ((prob >= hi) | (prob <= lo)).float()
-
-
-def self_train(
-    net, images, target, weight, steps: int, batch: int, lr: float, seed: int, source=None
-):
-    """The student: a copy of ``net`` trained ``steps`` steps on the confident pixels. With
-    ``source`` = (images (M, 3, h, w), GT water (M, 1, h, w) float) at the same size, half of
-    each batch is labelled source photos (all pixels weighted 1), so that the student keeps
-    what it knew."""
-    from reflectdepth.data.augment import photometric_augment
-
-    student = copy.deepcopy(net).eval()  # BatchNorm frozen: its statistics are the folder's
-    opt = torch.optim.Adam(student.parameters(), lr=lr)
-    gen = torch.Generator().manual_seed(seed)
-    torch.manual_seed(seed)
-    own = batch if source is None else batch - batch // 2
-    for _ in range(steps):
-        idx = torch.randint(len(images), (own,), generator=gen)
-        x = torch.stack([photometric_augment(images[i]) for i in idx])
-        t, w = target[idx], weight[idx]
-        if source is not None:
-            src = torch.randint(len(source[0]), (batch - own,), generator=gen)
-            x = torch.cat([x, torch.stack([photometric_augment(source[0][i]) for i in src])])
-            t = torch.cat([t, source[1][src]])
-            w = torch.cat([w, torch.ones_like(source[1][src])])
-        flip = torch.rand(batch, generator=gen) < 0.5
-        x[flip], t[flip], w[flip] = x[flip].flip(-1), t[flip].flip(-1), w[flip].flip(-1)
-        logits = student(x).logits
-        loss = (F.binary_cross_entropy_with_logits(logits, t, reduction="none") * w).sum()
-        loss = loss / w.sum().clamp_min(1.0)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    return student.eval()
+from reflectdepth.training.adapt_segmentation import pseudo_labels, self_train  # noqa: E402
 
 
 def load_source(root: str, size, limit: int = 400):
@@ -134,6 +88,7 @@ def main() -> None:
     ap.add_argument(
         "--source", default=None, help="a labelled set (its train split): half of every batch"
     )
+    ap.add_argument("--anchor", type=float, default=0.0, help="weight of the pull to the teacher")
     args = ap.parse_args()
     from adapt_batchnorm import probabilities
     from mask_hysteresis import pooled
@@ -160,14 +115,15 @@ def main() -> None:
     recalibrate_batchnorm(net, folder_batches(paths, size))
     score(net, "AdaBN (adapt's)")
     folder = torch.cat(list(folder_batches(paths, size)))
-    target, weight = pseudo_labels(net, folder, args.lo, args.hi)
+    target, weight, prob = pseudo_labels(net, folder, args.lo, args.hi)
     t0 = time.time()
     source = load_source(args.source, size) if args.source else None
     student = self_train(net, folder, target, weight, args.steps, args.batch, args.lr, args.seed,
-                         source)  # fmt: skip
+                         source, args.anchor, prob)  # fmt: skip
     print(f"(self-training: {args.steps} steps in {time.time() - t0:.0f} s; "
           f"{100 * float(weight.mean()):.1f} % of the folder's pixels confident)")  # fmt: skip
     mixed = f", half of each batch from {args.source}" if args.source else ""
+    mixed += f", anchor {args.anchor:g}" if args.anchor else ""
     score(student, f"AdaBN + self-training ({args.steps} steps{mixed})")
 
 

@@ -130,7 +130,8 @@ def test_adapt_end_to_end_on_plain_jpegs_with_exif_focal(
     caplog.set_level(logging.INFO, logger="lightning.pytorch")
     rc = cli.main(
         ["adapt", str(photo_folder), "--out", str(run), "--steps", "3", "--no-progress",
-         "batch_size=2", "seg_batchnorm_min_photos=3"]
+         "batch_size=2", "seg_batchnorm_min_photos=3", "seg_self_train_steps=2",
+         "seg_source_scenes=2"]
     )  # fmt: skip
     out = capsys.readouterr()
     assert rc == 0, out.err
@@ -139,7 +140,7 @@ def test_adapt_end_to_end_on_plain_jpegs_with_exif_focal(
     assert not [w for w in recwarn if "LeafSpec" in str(w.message)]
     assert "adapted on 3 of 3 photos" in out.out
     assert "depth range: the photos' slope too few photos with stereo" in out.out
-    assert "segmentation BatchNorm: statistics of 3 photos" in out.out
+    assert "segmentation BatchNorm: statistics of 3 photos, self-trained on 3 photos" in out.out
     summary = json.loads((run / "summary.json").read_text())
     assert summary["used"] == 3 and summary["steps"] == 3 and summary["skipped"] == []
     prepared = PreparedPhotos.load(run / "prepared.safetensors")
@@ -149,12 +150,12 @@ def test_adapt_end_to_end_on_plain_jpegs_with_exif_focal(
     assert summary["folder_slope"] is None and summary["prior_slope"] == 1.0
     K_exif = intrinsics_from_exif(photo_folder / "p0.jpg", 256, 128)
     np.testing.assert_allclose(prepared.tensors["K"][0].numpy(), K_exif, rtol=1e-6)
-    # the bundle: adapted depth and pose (the photos' reflection normals), the initial
-    # segmentation with the photos' BatchNorm statistics; predicts with the reflection's
-    # plane by default
+    # the bundle: adapted depth and pose (the photos' reflection normals), the segmentation
+    # with the photos' BatchNorm statistics and self-trained on them; predicts with the
+    # reflection's plane by default
     assert any(i["plane_source"] == "reflection" for i in prepared.info)
-    assert summary["seg_batchnorm_photos"] == 3
-    for prefix, changed in (("depth.", True), ("pose.", True), ("segmentation.", False)):
+    assert summary["seg_batchnorm_photos"] == 3 and summary["seg_self_train_photos"] == 3
+    for prefix, changed in (("depth.", True), ("pose.", True), ("segmentation.", True)):
         before = _depth_params(SHIPPED, prefix)
         after = _depth_params(run / "model.safetensors", prefix)
         assert before and before.keys() == after.keys()
@@ -340,6 +341,7 @@ def test_adapt_resumes_an_interrupted_run_at_the_same_step(photo_folder, tmp_pat
         "min_water_fraction=0",
         "log_every_n_steps=1",
         "seg_batchnorm_min_photos=2",
+        "seg_self_train_steps=0",  # its own resume: tests/test_adapt_segmentation.py
     ]
     with pytest.raises(KeyboardInterrupt):
         adapt(photo_folder, run, overrides=over, callbacks=[CtrlC()], **options)

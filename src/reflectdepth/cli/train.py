@@ -75,7 +75,7 @@ def add_adapt(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", help="YAML of AdaptConfig keys")
     p.add_argument(
         "--max-minutes", type=float, metavar="M",
-        help="wall-clock budget of the whole command (default 25)",
+        help="wall-clock budget of the whole command (default 30)",
     )  # fmt: skip
     p.add_argument("--steps", type=int, metavar="N", help="optimisation steps (default 1500)")
     p.add_argument("--resume", action="store_true", help="continue RUN/last.ckpt")
@@ -127,6 +127,8 @@ def _run_adapt(args: argparse.Namespace) -> int:
         seg = "initial statistics"
     elif seg_photos == 0:
         seg = "initial statistics (too few photos to take theirs)"
+    if summary.get("seg_self_train_photos"):
+        seg += f", self-trained on {summary['seg_self_train_photos']} photos"
     print(
         f"adapted on {summary['used']} of {summary['photos']} photos "
         f"({summary['with_stereo_depth']} with reflection stereo depth, "

@@ -26,12 +26,15 @@ default or ``--init``) is the prior; each photo's reflection adapts it:
 3. the result is one bundle ``RUN/model.safetensors`` + ``model.json``: the adapted depth
    (and pose) network with the initial segmentation network — its BatchNorm statistics
    re-estimated on the photos before step 1 (``seg_batchnorm``,
-   :mod:`reflectdepth.training.adapt_batchnorm`) — predicting by default with the plane from the
-   reflection.
+   :mod:`reflectdepth.training.adapt_batchnorm`) and, with ``seg_self_train_steps`` > 0,
+   self-trained on their confident pixels (:mod:`reflectdepth.training.adapt_segmentation`)
+   — predicting by default with the plane from the reflection.
 
 The run folder::
 
     RUN/config.yaml               the resolved AdaptConfig
+    RUN/segmentation.safetensors  the self-trained segmentation (seg_self_train_steps > 0;
+                                  reused by --resume)
     RUN/prepared.safetensors/.json the prepared photos (reused by --resume)
     RUN/last.ckpt                 latest state (every checkpoint_every_n_steps and at the end)
     RUN/csv/version_N/metrics.csv the loss terms per logged step
@@ -62,6 +65,7 @@ from reflectdepth.errors import UserError
 from reflectdepth.training.adapt_batchnorm import folder_batches, recalibrate_batchnorm
 from reflectdepth.training.adapt_data import PreparedPhotos, find_photos, prepare_photos
 from reflectdepth.training.adapt_objective import adaptation_terms, plane_term
+from reflectdepth.training.adapt_segmentation import adapt_segmentation
 from reflectdepth.training.config import (
     AdaptConfig,
     config_to_dict,
@@ -72,6 +76,7 @@ from reflectdepth.training.config import (
 from reflectdepth.training.run import LastCheckpoint, build_loggers, resolve_precision
 
 PREPARED_NAME = "prepared.safetensors"
+SEGMENTATION_NAME = "segmentation.safetensors"  # the self-trained segmentation (--resume)
 
 
 class PreparedDataset(torch.utils.data.Dataset):
@@ -323,6 +328,14 @@ def adapt(
     if statistics_only:
         return _statistics_only(cfg, out_dir, nets, init_config, init_path, photos, seg_photos,
                                 started)  # fmt: skip
+    seg_trained = None
+    if cfg.seg_self_train_steps > 0 and seg_photos:  # the masks come from the student, too
+        seg_trained = adapt_segmentation(
+            nets["segmentation"], [str(p.path) for p in photos], network_size,
+            steps=cfg.seg_self_train_steps, lr=cfg.seg_self_train_lr,
+            source_scenes=cfg.seg_source_scenes, cache=out_dir / SEGMENTATION_NAME,
+            progress=progress,
+        )  # fmt: skip
     prepared_path = out_dir / PREPARED_NAME
     if prepared_path.is_file() and prepared_path.with_suffix(".json").is_file():
         prepared = PreparedPhotos.load(prepared_path)
@@ -417,6 +430,9 @@ def adapt(
         # photos whose statistics the segmentation net took (seg_batchnorm; None: off, 0:
         # fewer than seg_batchnorm_min_photos usable, the initial statistics kept)
         "seg_batchnorm_photos": seg_photos,
+        # photos the segmentation self-trained on (seg_self_train_steps; None: off or no
+        # statistics taken)
+        "seg_self_train_photos": seg_trained,
         "skipped": [{"photo": n, "reason": r} for n, r in prepared.skipped],
         "steps": int(trainer.global_step),
         "stopped_by": "max_steps" if trainer.global_step >= cfg.max_steps else "max_minutes",

@@ -351,6 +351,15 @@ class AdaptConfig(CommonConfig):
     # subsets of a folder, segmentation F1 on other scenes, 98.09 % with the shipped ones)
     # 2 photos cost 0.6 points, 4-8 photos 0.2, 16 or more nothing (findings §17)
     seg_batchnorm_min_photos: int = 16
+    # then self-train the segmentation on the photos' confident pixels, half of each batch of
+    # 8 our generator's labelled scenes (reflectdepth.training.adapt_segmentation; findings
+    # §28): steps (0 = AdaBN only), Adam's learning rate, the generator's scenes. Chosen by a
+    # rule on our scenes (own-domain F1 -0.03 at lr 3e-5; -0.14 at 1e-4) and the pool's
+    # held-out photos without labels (their filled water called water 2.4 -> 88 %); ~9 min.
+    # Only where the statistics were taken (seg_batchnorm, enough photos): they are its teacher's
+    seg_self_train_steps: int = 300
+    seg_self_train_lr: float = 3e-5
+    seg_source_scenes: int = 400
     # the initial model's test-time augmentation while the photos are prepared (their prior
     # depth): "none" (one pass; what the recipe was chosen with) or "flip" (the flip average
     # that predict uses since session 18, findings §20 (c))
@@ -361,7 +370,9 @@ class AdaptConfig(CommonConfig):
     shoreline_targets: str = "none"
     smoothness: float = 1e-3
     min_water_fraction: float = 0.01  # photos with less predicted water are skipped
-    max_minutes: float = 25.0  # wall-clock budget of the whole command (prepare + train)
+    # wall-clock budget of the whole command (prepare, segmentation, depth); 25 until the
+    # segmentation's self-training (~9 min on two cores) joined it
+    max_minutes: float = 30.0
     # the bundle's default --level: "stereo" (the median of each photo's reflection stereo
     # depth; on our own scenes better than the photometric level: findings §12),
     # "photometric" (a plane sweep of its reflection, findings §11) or "network"
@@ -396,6 +407,17 @@ class AdaptConfig(CommonConfig):
             )
         if not self.max_minutes > 0:
             raise UserError(f"config max_minutes={self.max_minutes}: must be > 0")
+        if self.seg_self_train_steps < 0:
+            raise UserError(
+                f"config seg_self_train_steps={self.seg_self_train_steps}: must be >= 0"
+            )
+        if self.seg_self_train_steps > 0 and not self.seg_self_train_lr > 0:
+            raise UserError(f"config seg_self_train_lr={self.seg_self_train_lr}: must be > 0")
+        if self.seg_self_train_steps > 0 and self.seg_source_scenes < 1:
+            raise UserError(
+                f"config seg_source_scenes={self.seg_source_scenes}: must be >= 1 (half of "
+                "each self-training batch is our generator's labelled scenes)"
+            )
         if self.prepare_tta not in ("none", "flip"):
             raise UserError(f"config prepare_tta={self.prepare_tta!r}: must be none or flip")
         if self.shoreline_targets not in SHORELINE_TARGETS:
