@@ -11,8 +11,8 @@ generator (:func:`synthetic_source`, all pixels weighted), so that the student k
 it knew while it learns the user's reflections from its confident pixels.
 
 On another renderer's photos the student calls water most of the missed water that the
-reflection's own SIFT matches find (the held-out photos' filled pixels: 2.4 % -> 82-83 %);
-in its own domain, with ``lr`` 3e-5, it costs 0.03 points of F1 (findings §28, the rule that
+reflection's own SIFT matches find (the held-out photos' filled pixels: 2.4 % -> 88 %); in
+its own domain, with ``lr`` 3e-5, it costs 0.03 points of F1 (findings §28, the rule that
 chose the recipe). ``adapt`` runs it after AdaBN and before it prepares the photos
 (``AdaptConfig.seg_self_train_steps``), so that the masks the depth learns from and the
 bundle's segmentation are the student's.
@@ -52,7 +52,11 @@ def pseudo_labels(
 
 
 def synthetic_source(
-    num: int, network_size: tuple[int, int], seed: int = SOURCE_SEED, generator: int = 1
+    num: int,
+    network_size: tuple[int, int],
+    seed: int = SOURCE_SEED,
+    generator: int = 1,
+    progress: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``num`` labelled scenes of our generator rendered at ``network_size`` = (W, H): images
     ``(num, 3, H, W)`` float in [0, 1] (8-bit, as ``synth`` writes them) and their water
@@ -61,7 +65,12 @@ def synthetic_source(
 
     w, h = network_size
     images, masks = [], []
-    for i in range(num):
+    indices = range(num)
+    if progress:
+        from tqdm import tqdm
+
+        indices = tqdm(indices, desc="labelled scenes (our generator)", unit="scene")
+    for i in indices:
         scene = render_scene(scene_seed(seed, i), w, h, generator=generator)
         rgb = np.asarray(scene.rgb)
         if rgb.dtype != np.uint8:
@@ -159,7 +168,7 @@ def adapt_segmentation(
     images = torch.cat(batches)
     net.eval()
     target, weight, _ = pseudo_labels(net, images, lo, hi)
-    source = synthetic_source(source_scenes, network_size)
+    source = synthetic_source(source_scenes, network_size, progress=progress)
     bar = None
     if progress:
         from tqdm import tqdm
