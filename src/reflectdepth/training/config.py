@@ -355,7 +355,7 @@ class AdaptConfig(CommonConfig):
     # 8 our generator's labelled scenes (reflectdepth.training.adapt_segmentation; findings
     # §28): steps (0 = AdaBN only), Adam's learning rate, the generator's scenes. Chosen by a
     # rule on our scenes (own-domain F1 -0.03 at lr 3e-5; -0.14 at 1e-4) and the pool's
-    # held-out photos without labels (their filled water called water 2.4 -> 88 %); ~9 min.
+    # held-out photos without labels (their filled water called water 2.4 -> 88 %); ~7 min.
     # Only where the statistics were taken (seg_batchnorm, enough photos): they are its teacher's
     seg_self_train_steps: int = 300
     seg_self_train_lr: float = 3e-5
@@ -371,7 +371,7 @@ class AdaptConfig(CommonConfig):
     smoothness: float = 1e-3
     min_water_fraction: float = 0.01  # photos with less predicted water are skipped
     # wall-clock budget of the whole command (prepare, segmentation, depth); 25 until the
-    # segmentation's self-training (~9 min on two cores) joined it
+    # segmentation's self-training (~7 min on two cores) joined it
     max_minutes: float = 30.0
     # the bundle's default --level: "stereo" (the median of each photo's reflection stereo
     # depth; on our own scenes better than the photometric level: findings §12),
