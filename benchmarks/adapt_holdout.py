@@ -214,10 +214,12 @@ def main() -> None:
             run = Path(tmp) / f"run{args.variants.index(variant)}"
             run.mkdir()
             subset(prepared, train_idx).save(run / PREPARED_NAME)
+            # the reference's prepared photos (their masks) are reused, so the segmentation's
+            # self-training would change only the bundle's segmentation, which is not scored
             summary = adapt(
                 args.photos, run, progress=False,
-                overrides=[f"max_steps={args.steps}", "max_minutes=600", *args.common,
-                           *variant.split()],
+                overrides=[f"max_steps={args.steps}", "max_minutes=600", "seg_self_train_steps=0",
+                           *args.common, *variant.split()],
             )  # fmt: skip
             err, level, slope, n, pose, edge = score(run / "model.safetensors", held)
             print(f"| `{variant}` | {err:.4f} | {level:.4f} | {slope:.3f} | {edge} | {n} "
