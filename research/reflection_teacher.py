@@ -39,14 +39,9 @@ import cv2
 import numpy as np
 from PIL import Image
 
-from reflectdepth import io, mirror_stereo
-from reflectdepth.intrinsics import pixel_rays
+from reflectdepth import io, mirror_stereo, reflection_mask
 from reflectdepth.predictor import Predictor, default_weights_path
-
-#: Rays at least this far (degrees) below the horizon of the plane count as meeting the water.
-HORIZON_MARGIN_DEG = 0.5
-#: Water components smaller than this fraction of the photo do not define the water's top.
-MIN_COMPONENT_FRACTION = 0.002
+from reflectdepth.reflection_mask import below_horizon
 
 
 @dataclasses.dataclass
@@ -66,41 +61,10 @@ class Teacher:
     candidates: np.ndarray
 
 
-def below_horizon(
-    K: np.ndarray,
-    normal: np.ndarray,
-    shape: tuple[int, int],
-    margin_deg: float = HORIZON_MARGIN_DEG,
-) -> np.ndarray:
-    """``bool (H, W)``: pixels whose ray meets the water plane at least ``margin_deg`` below
-    the horizon (``ray · n > sin(margin) |ray|``, ``n`` camera → water, DESIGN.md §2)."""
-    n = np.asarray(normal, np.float64)
-    n = n / np.linalg.norm(n)
-    rays = pixel_rays(K, *shape)  # (3, H, W)
-    return np.tensordot(n, rays, 1) > np.sin(np.radians(margin_deg)) * np.linalg.norm(rays, axis=0)
-
-
-def water_top(mask: np.ndarray, min_fraction: float = MIN_COMPONENT_FRACTION) -> np.ndarray:
-    """``int (W,)``: per column the first row of water, counting only water components of at
-    least ``min_fraction`` of the photo (8-connected); ``H`` where a column has none."""
-    mask = np.asarray(mask, bool)
-    height, width = mask.shape
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(
-        mask.astype(np.uint8), connectivity=8
-    )
-    keep = np.zeros(count, bool)
-    keep[1:] = stats[1:, cv2.CC_STAT_AREA] >= min_fraction * height * width
-    big = keep[labels]
-    return np.where(big.any(0), big.argmax(0), height)
-
-
 def candidate_land(mask: np.ndarray, K: np.ndarray, normal: np.ndarray) -> np.ndarray:
     """``bool (H, W)``: land pixels of ``mask`` below the horizon and below the water's top in
-    their column (module docstring, step 1)."""
-    mask = np.asarray(mask, bool)
-    height = mask.shape[0]
-    under = np.arange(height)[:, None] > water_top(mask)[None, :]
-    return ~mask & under & below_horizon(K, normal, mask.shape)
+    their column (module docstring, step 1; :mod:`reflectdepth.reflection_mask`'s)."""
+    return reflection_mask.candidate_land(mask) & below_horizon(K, normal, np.shape(mask))
 
 
 def reflection_teacher(
