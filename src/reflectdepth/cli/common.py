@@ -98,8 +98,8 @@ def add_model_args(p: argparse.ArgumentParser, precision: str = "fp32") -> None:
         "reflection (a dry SIFT keypoint matched there on its epipolar line) becomes water, "
         "with its connected region of water probability >= 0.2 (for calm water mirroring "
         "its shore so clearly that the segmentation takes it for land; no extra SIFT, one "
-        "more descriptor match); off: the segmentation's mask; default: the model's (off "
-        "unless its bundle says otherwise)",
+        "more descriptor match); off: the segmentation's mask; default: the model's "
+        "(reflection unless its bundle says otherwise)",
     )  # fmt: skip
 
 
