@@ -319,19 +319,22 @@ def adapt(
     out_dir.mkdir(parents=True, exist_ok=True)
     write_config(cfg, out_dir / "config.yaml")
     seg_photos = None
+    self_training = cfg.seg_self_train_steps > 0 and not statistics_only
+    seg_batches: list[torch.Tensor] = []
     if cfg.seg_batchnorm:  # before preparing: the masks come from the recalibrated net
+        batches = folder_batches([str(p.path) for p in photos], network_size, progress=progress)
+        if self_training:  # the self-training learns from the same photos: read them once
+            batches = seg_batches = list(batches)
         seg_photos = recalibrate_batchnorm(
-            nets["segmentation"],
-            folder_batches([str(p.path) for p in photos], network_size, progress=progress),
-            min_images=cfg.seg_batchnorm_min_photos,
+            nets["segmentation"], batches, min_images=cfg.seg_batchnorm_min_photos
         )
     if statistics_only:
         return _statistics_only(cfg, out_dir, nets, init_config, init_path, photos, seg_photos,
                                 started)  # fmt: skip
     seg_trained = None
-    if cfg.seg_self_train_steps > 0 and seg_photos:  # the masks come from the student, too
+    if self_training and seg_photos:  # the masks come from the student, too
         seg_trained = adapt_segmentation(
-            nets["segmentation"], [str(p.path) for p in photos], network_size,
+            nets["segmentation"], seg_batches, network_size,
             steps=cfg.seg_self_train_steps, lr=cfg.seg_self_train_lr,
             source_scenes=cfg.seg_source_scenes, cache=out_dir / SEGMENTATION_NAME,
             progress=progress,

@@ -135,7 +135,7 @@ def self_train(
 
 def adapt_segmentation(
     net: torch.nn.Module,
-    paths: list[str],
+    batches: list[torch.Tensor],
     network_size: tuple[int, int],
     steps: int,
     lr: float,
@@ -145,14 +145,13 @@ def adapt_segmentation(
     lo: float = 0.2,
     hi: float = 0.8,
 ) -> int:
-    """Self-train ``net`` in place on the photos at ``paths`` (:func:`pseudo_labels` from
-    ``net`` itself, :func:`self_train` with ``source_scenes`` of :func:`synthetic_source`),
-    at ``network_size`` = (W, H). The student's state is written to ``cache`` (safetensors);
-    where ``cache`` exists it is loaded instead (``adapt --resume``). Returns the photos
-    learned from (readable and at least the network's size; 0: none, ``net`` unchanged)."""
+    """Self-train ``net`` in place on the photos of ``batches`` (float ``(B, 3, H, W)`` network
+    inputs at ``network_size`` = (W, H), e.g. :func:`~reflectdepth.training.adapt_batchnorm.
+    folder_batches`'; :func:`pseudo_labels` from ``net`` itself, :func:`self_train` with
+    ``source_scenes`` of :func:`synthetic_source`). The student's state is written to
+    ``cache`` (safetensors); where ``cache`` exists it is loaded instead (``adapt
+    --resume``). Returns the photos learned from (0: none, ``net`` unchanged)."""
     from safetensors.torch import load_file, save_file
-
-    from reflectdepth.training.adapt_batchnorm import folder_batches
 
     if cache.is_file():
         from safetensors import safe_open
@@ -162,7 +161,6 @@ def adapt_segmentation(
         net.load_state_dict(load_file(str(cache)))
         net.eval()
         return photos
-    batches = list(folder_batches(paths, network_size))
     if not batches:
         return 0
     images = torch.cat(batches)
