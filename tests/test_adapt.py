@@ -368,6 +368,69 @@ def test_adapt_resumes_an_interrupted_run_at_the_same_step(photo_folder, tmp_pat
         assert torch.equal(after["segmentation." + k].to(v.dtype), v), k
 
 
+def test_ema_decay_exports_the_moving_average_of_the_steps_and_resumes_it(
+    photo_folder, tmp_path, tiny_model, recwarn
+):
+    from lightning.pytorch.callbacks import Callback
+
+    class Record(Callback):  # the depth net's float tensors after each optimisation step
+        def __init__(self, stop_at=None):
+            self.steps, self.stop_at = {}, stop_at
+
+        def on_train_batch_end(self, trainer, pl_module, *args):
+            state = pl_module.depth_net.state_dict()
+            self.steps[trainer.global_step] = {
+                k: v.detach().clone() for k, v in state.items() if v.is_floating_point()
+            }
+            if trainer.global_step == self.stop_at:
+                raise KeyboardInterrupt
+
+    decay = 0.5
+    over = [
+        "max_steps=4", "batch_size=1", "min_water_fraction=0", "plane_weight=0",
+        "seg_batchnorm=false", "prior_slope=1", f"ema_decay={decay}", "log_every_n_steps=1",
+    ]  # fmt: skip
+    options = {"init": tiny_model, "progress": False, "overrides": over}
+
+    def ema(steps, start=None):
+        average = start
+        for step in sorted(steps):
+            current = steps[step]
+            average = dict(current) if average is None else {
+                k: decay * average[k] + (1 - decay) * current[k] for k in current
+            }  # fmt: skip
+        return average
+
+    def exported(run):
+        state = _depth_params(run / "model.safetensors")
+        return {k.removeprefix("depth."): v for k, v in state.items()}
+
+    # uninterrupted: the bundle's depth net is the average, not the last step's weights
+    whole = Record()
+    adapt(photo_folder, tmp_path / "whole", callbacks=[whole], **options)
+    assert sorted(whole.steps) == [1, 2, 3, 4]
+    expected, out = ema(whole.steps), exported(tmp_path / "whole")
+    for k, v in expected.items():
+        torch.testing.assert_close(out[k], v, rtol=1e-5, atol=1e-6)
+    assert any(not torch.allclose(out[k], whole.steps[4][k]) for k in expected)
+    # interrupted after step 2 and resumed: the average carries on from the saved one
+    first = Record(stop_at=2)
+    with pytest.raises(KeyboardInterrupt):
+        adapt(photo_folder, tmp_path / "cut", callbacks=[first], **options)
+    second = Record()
+    recwarn.clear()
+    adapt(photo_folder, tmp_path / "cut", callbacks=[second], resume=True, **options)
+    assert sorted(second.steps) == [3, 4]
+    # resumed mid-epoch (3 photos an epoch): Lightning's note on it is adapt's own business
+    assert not [w for w in recwarn if "not resumable" in str(w.message)]
+    expected = ema(second.steps, start=ema(first.steps))
+    out = exported(tmp_path / "cut")
+    for k, v in expected.items():
+        torch.testing.assert_close(out[k], v, rtol=1e-5, atol=1e-6)
+    with pytest.raises(UserError, match="ema_decay"):
+        adapt(photo_folder, tmp_path / "bad", progress=False, overrides=["ema_decay=1"])
+
+
 def test_adapt_bad_input_is_clear_and_skips_only_what_it_must(photo_folder, tmp_path, capsys):
     empty = tmp_path / "empty"
     empty.mkdir()

@@ -51,8 +51,11 @@ DEFAULT_WEIGHTS = "weights/default.safetensors"
 #: from the shipped model (BENCHMARKS.md): 50 steps at 1e-5 lower the entire-image AbsRel
 #: 0.169 -> 0.139, while 100 steps at the training lr (2e-4) raise it to 0.424.
 REFINE_LR = 1e-5
-#: Adam learning rate of ``refine="stereo"`` (the adaptation objective on one photo).
-REFINE_STEREO_LR = 1e-4
+#: Adam learning rate of ``refine="stereo"`` (the adaptation objective on one photo). Chosen
+#: by a rule on our scenes (findings §29): a model adapted on one folder, 20 steps on each of
+#: 120 other scenes, mean entire AbsRel 0.1051 unrefined, 0.1088 at 1e-4 (the value before),
+#: 0.1055 at 3e-5, 0.1043 at 1e-5.
+REFINE_STEREO_LR = 1e-5
 NO_DEFAULT_MODEL = (
     "no shipped default model found; pass --weights PATH (train one with `make weights`)"
 )

@@ -140,10 +140,15 @@ def intrinsics_spec(args: argparse.Namespace) -> IntrinsicsSpec | None:
 
 def add_refine_args(p: argparse.ArgumentParser, text: str) -> None:
     """``--refine STEPS`` (help ``text``) and ``--refine-lr``."""
+    from reflectdepth.predict_options import REFINE_LR, REFINE_STEREO_LR
+
+    default = f"{REFINE_LR:g}"
+    if REFINE_STEREO_LR != REFINE_LR:
+        default += f" for the photometric objective, {REFINE_STEREO_LR:g} for the stereo one"
     p.add_argument("--refine", type=int, default=0, metavar="STEPS", help=text)
     p.add_argument(
         "--refine-lr", type=float, default=None,
-        help="refinement Adam learning rate (default: 1e-5)",
+        help=f"refinement Adam learning rate (default: {default})",
     )  # fmt: skip
 
 

@@ -56,7 +56,7 @@ from typing import Any
 
 import lightning.pytorch as pl
 import torch
-from lightning.pytorch.callbacks import Callback
+from lightning.pytorch.callbacks import Callback, EMAWeightAveraging
 
 from reflectdepth import io
 from reflectdepth.data.augment import photometric_augment
@@ -229,13 +229,16 @@ def quiet_lightning():
     """Lightning's start-up notes (the devices it did not find, a cloud-logging tip, its "fit
     stopped" line) and the deprecation warning that torch's pytree raises inside Lightning
     are not the user's business in ``adapt``, which prints its own progress and summary;
-    warnings and errors still show."""
+    nor is its note on resuming mid-epoch with a dataloader that is not resumable (a resumed
+    run continues at the saved step, its interrupted pass over the photos in a new random
+    order, which for shuffled photos is no loss); other warnings and errors still show."""
     log = logging.getLogger("lightning.pytorch.utilities.rank_zero")
     level = log.level
     log.setLevel(logging.WARNING)
     try:
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=r".*isinstance\(treespec, LeafSpec\)")
+            warnings.filterwarnings("ignore", message=r".*your dataloader is not resumable")
             yield
     finally:
         log.setLevel(level)
@@ -382,6 +385,8 @@ def adapt(
     if budget_s <= 0:
         raise UserError(f"max_minutes={cfg.max_minutes}: no time left to train after preparing")
     extra_callbacks = [StepProgress(cfg.max_steps)] if progress else []
+    if cfg.ema_decay > 0:  # after LastCheckpoint, which saves before the average is copied in
+        extra_callbacks.insert(0, EMAWeightAveraging(decay=cfg.ema_decay))
     with quiet_lightning():  # adapt prints its own summary
         trainer = pl.Trainer(
             accelerator=cfg.accelerator,

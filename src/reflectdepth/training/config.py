@@ -368,6 +368,10 @@ class AdaptConfig(CommonConfig):
     # (reflectdepth.shoreline; findings §23): "none", "reflection" (the photos whose plane is
     # the reflection's) or "all" (the pose net's planes too)
     shoreline_targets: str = "none"
+    # the bundle's depth and pose nets are the exponential moving average of their weights
+    # (and BatchNorm statistics) over the steps, with this decay per step (Lightning's
+    # EMAWeightAveraging; ~1 / (1 - decay) steps in its memory); 0 = the last step's weights
+    ema_decay: float = 0.0
     smoothness: float = 1e-3
     min_water_fraction: float = 0.01  # photos with less predicted water are skipped
     # wall-clock budget of the whole command (prepare, segmentation, depth); 25 until the
@@ -401,6 +405,8 @@ class AdaptConfig(CommonConfig):
         ):
             if not getattr(self, key) >= 0:
                 raise UserError(f"config {key}={getattr(self, key)}: must be >= 0")
+        if not 0.0 <= self.ema_decay < 1.0:
+            raise UserError(f"config ema_decay={self.ema_decay}: must be in [0, 1) (0 = off)")
         if self.seg_batchnorm_min_photos < 2:
             raise UserError(
                 f"config seg_batchnorm_min_photos={self.seg_batchnorm_min_photos}: must be >= 2"
