@@ -551,6 +551,22 @@ def test_stereo_refinement_fits_the_photos_own_reflection(rendered):
         return float(np.mean(np.abs(g - np.median(g))))
 
     assert shape_error(pred.network_depth) < shape_error(plain.network_depth)
+    # keeping the unrefined level: the refined shape at the unrefined dry median, the same water
+    predictor.refine_keeps_level = True
+    kept = predictor.predict(scene.rgb, K=scene.K, refine_steps=10, camera_height=3.0)
+    assert kept.unit == "m" and plain.unit != "m"  # the unrefined prediction runs without it
+    metres = kept.scale / plain.scale
+    dry = ~plain.mask & (plain.depth > 0)
+    assert np.array_equal(kept.mask, plain.mask) and np.array_equal(pred.mask, plain.mask)
+    np.testing.assert_allclose(
+        np.median(kept.depth[dry]), np.median(plain.depth[dry]) * metres, rtol=1e-5
+    )
+    assert abs(np.median(pred.depth[dry]) / np.median(plain.depth[dry]) - 1) > 1e-3  # it moved
+    water = plain.mask & (plain.depth > 0)  # the plane's depth, as without keeping
+    np.testing.assert_allclose(kept.depth[water], pred.depth[water] * metres, rtol=1e-5)
+    factor = kept.info["level_kept"]
+    np.testing.assert_allclose(kept.depth[dry], pred.depth[dry] * metres * factor, rtol=1e-5)
+    assert kept.level_factor == pytest.approx(pred.level_factor * factor)
     with pytest.raises(UserError, match="refine must be one of"):
         Predictor.from_weights(refine="bogus")
 

@@ -433,6 +433,25 @@ def refine_stereo(
     return net, info
 
 
+def keep_level(first: Prediction, refined: Prediction) -> float:
+    """Rescale ``refined``'s dry depth (``mask`` false, depth > 0) in place so that its median
+    equals that of ``first`` (the unrefined prediction of the same photo, taken to
+    ``refined``'s unit): the refinement keeps the shape it learnt and the level the waterline
+    or the stereo depth gave before it. The water (the plane's depth) is left;
+    ``network_depth`` and ``level_factor`` follow. Returns the factor (1 without dry pixels
+    in both)."""
+    dry = ~refined.mask & (refined.depth > 0) & (first.depth > 0) & ~first.mask
+    if not dry.any():
+        return 1.0
+    unit = refined.scale / first.scale  # first in refined's unit (metres with a camera height)
+    factor = float(np.median(first.depth[dry]) * unit / np.median(refined.depth[dry]))
+    land = ~refined.mask
+    refined.depth[land] *= np.float32(factor)
+    refined.network_depth *= np.float32(factor)
+    refined.level_factor *= factor
+    return factor
+
+
 def refine_photometric(
     predictor: Predictor,
     x_n: torch.Tensor,

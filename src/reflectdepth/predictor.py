@@ -143,6 +143,10 @@ class Predictor:
     ``reflectdepth bench`` on CPU (BENCHMARKS.md, "Performance" sections).
     """
 
+    #: ``refine="stereo"``: the refined prediction's dry depth keeps the unrefined one's
+    #: median (:func:`~reflectdepth.predict_steps.keep_level`; findings §29 (c)).
+    refine_keeps_level: bool = False
+
     def __init__(
         self,
         networks: Mapping[str, torch.nn.Module],
@@ -336,6 +340,8 @@ class Predictor:
         pred = self._predict_tensors(
             x, K_in, user_mask, [camera_height], [plane_normal], depth_net, pose_net
         )[0]
+        if self.refine == "stereo" and self.refine_keeps_level:
+            info["level_kept"] = predict_steps.keep_level(first, pred)
         pred.refine_steps, pred.info = refine_steps, info
         return pred
 
