@@ -370,7 +370,8 @@ class AdaptConfig(CommonConfig):
     shoreline_targets: str = "none"
     # the bundle's depth and pose nets are the exponential moving average of their weights
     # (and BatchNorm statistics) over the steps, with this decay per step (Lightning's
-    # EMAWeightAveraging; ~1 / (1 - decay) steps in its memory); 0 = the last step's weights
+    # EMAWeightAveraging; ~1 / (1 - decay) steps in its memory); 0 = the last step's weights,
+    # which stays: 0.99 moved the pool's held-out level AbsRel by 0.0001 (findings §29 (a))
     ema_decay: float = 0.0
     smoothness: float = 1e-3
     min_water_fraction: float = 0.01  # photos with less predicted water are skipped
