@@ -22,32 +22,28 @@ import json
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from reflectdepth import io
+from reflectdepth.metrics import depth_metrics_per_image
 from reflectdepth.predictor import Predictor
-
-MAX_DEPTH = 120.0  # metres, evaluate's cap (reflectdepth.metrics)
 
 
 def scores(depth: np.ndarray, gt: np.ndarray, water: np.ndarray) -> dict[str, float]:
     """``depth``, ``gt`` (H, W) metres (0 = none), ``water`` bool (H, W) -> AbsRel as
-    ``evaluate`` scores it (GT up to ``MAX_DEPTH``, the scaled depth clamped to it): the water
-    with the entire image's median scale, the dry region with its own; and
-    ``ln(r_dry / r_water)``."""
-    valid = (gt > 0) & (gt <= MAX_DEPTH) & (depth > 0)
-    wet, dry = valid & water, valid & ~water
-
-    def abs_rel(sel: np.ndarray, over: np.ndarray) -> float:
-        if not sel.any():
-            return np.nan
-        scaled = np.clip(depth[sel] * np.median(gt[over]) / np.median(depth[over]), 1e-3, MAX_DEPTH)
-        return float(np.mean(np.abs(scaled - gt[sel]) / gt[sel]))
-
-    def ratio(sel: np.ndarray) -> float:
-        return float(np.median(gt[sel] / depth[sel])) if sel.any() else np.nan
-
-    log_ratio = float(np.log(ratio(dry) / ratio(wet)))
-    return {"water": abs_rel(wet, valid), "dry": abs_rel(dry, dry), "log_ratio": log_ratio}
+    ``evaluate`` scores it (:func:`reflectdepth.metrics.depth_metrics_per_image`): the water
+    at the entire image's median scale, the dry region at its own; and ``ln(r_dry /
+    r_water)``, the log ratio of the two regions' own median scales."""
+    d, g = torch.from_numpy(depth)[None], torch.from_numpy(gt)[None]
+    wet, dry = torch.from_numpy(water)[None], torch.from_numpy(~water)[None]
+    entire = depth_metrics_per_image(d, g)
+    on_water = depth_metrics_per_image(d, g, wet, scale=entire["scale"])
+    own_water, own_dry = depth_metrics_per_image(d, g, wet), depth_metrics_per_image(d, g, dry)
+    return {
+        "water": float(on_water["abs_rel"][0]),
+        "dry": float(own_dry["abs_rel"][0]),
+        "log_ratio": float(torch.log(own_dry["scale"][0] / own_water["scale"][0])),
+    }
 
 
 def main() -> None:
@@ -68,7 +64,7 @@ def main() -> None:
         predictor.refine_keeps_level = args.keep_level == "on"
     rows = []
     for name in names:
-        gt = io.read_depth(args.data / "depth" / f"{name}.png").astype(np.float64)
+        gt = io.read_depth(args.data / "depth" / f"{name}.png")
         water = io.read_mask(args.data / "mask" / f"{name}.png")
         K = np.asarray(cameras[name]["K"], np.float64)
         pair = []

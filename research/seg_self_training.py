@@ -112,9 +112,10 @@ def main() -> None:
     print("|---|" + "---|" * (len(sets) + 1))
     net = predictor.seg_net.eval()
     score(net, "shipped statistics")
-    recalibrate_batchnorm(net, folder_batches(paths, size))
+    batches = list(folder_batches(paths, size))  # read once: the statistics and the labels
+    recalibrate_batchnorm(net, batches)
     score(net, "AdaBN (adapt's)")
-    folder = torch.cat(list(folder_batches(paths, size)))
+    folder = torch.cat(batches)
     target, weight, prob = pseudo_labels(net, folder, args.lo, args.hi)
     t0 = time.time()
     source = load_source(args.source, size) if args.source else None

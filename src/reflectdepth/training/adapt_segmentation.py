@@ -71,11 +71,8 @@ def synthetic_source(
 
         indices = tqdm(indices, desc="labelled scenes (our generator)", unit="scene")
     for i in indices:
-        scene = render_scene(scene_seed(seed, i), w, h, generator=generator)
-        rgb = np.asarray(scene.rgb)
-        if rgb.dtype != np.uint8:
-            rgb = (np.clip(rgb, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
-        images.append(torch.from_numpy(rgb).permute(2, 0, 1).float() / 255.0)
+        scene = render_scene(scene_seed(seed, i), w, h, generator=generator)  # rgb: uint8
+        images.append(torch.from_numpy(scene.rgb).permute(2, 0, 1).float() / 255.0)
         masks.append(torch.from_numpy(np.asarray(scene.mask, dtype=np.float32))[None])
     return torch.stack(images), torch.stack(masks)
 
@@ -151,14 +148,13 @@ def adapt_segmentation(
     ``source_scenes`` of :func:`synthetic_source`). The student's state is written to
     ``cache`` (safetensors); where ``cache`` exists it is loaded instead (``adapt
     --resume``). Returns the photos learned from (0: none, ``net`` unchanged)."""
-    from safetensors.torch import load_file, save_file
+    from safetensors import safe_open
+    from safetensors.torch import save_file
 
     if cache.is_file():
-        from safetensors import safe_open
-
-        with safe_open(str(cache), framework="pt") as f:
+        with safe_open(str(cache), framework="pt") as f:  # one read: metadata and state
             photos = int((f.metadata() or {}).get("photos", 0))
-        net.load_state_dict(load_file(str(cache)))
+            net.load_state_dict({k: f.get_tensor(k) for k in f.keys()})
         net.eval()
         return photos
     if not batches:
